@@ -1,0 +1,38 @@
+# navida-data: `make shards` builds the default dataset, `make test` runs the suite.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: install shards test lint bench schemas smoke clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+shards: $(STAMP)
+	$(BIN)/navida-data build pipelines/synthetic.toml --out shards
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -n 2 tests
+
+lint: $(STAMP)
+	$(BIN)/pip install --quiet ruff mypy
+	$(BIN)/ruff check navida_data tests benchmarks
+	$(BIN)/mypy navida_data
+
+schemas: $(STAMP)
+	$(BIN)/navida-data schemas --out schemas
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/run.py
+
+smoke: $(STAMP)
+	bash ../shared/checks/smoke.sh
+
+clean:
+	rm -rf shards stats.png .pytest_cache .hypothesis

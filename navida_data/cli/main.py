@@ -1,0 +1,57 @@
+"""navida-data's command line: wiring of the commands, and the one-line error policy."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import typer
+
+from navida_data import __version__
+from navida_data.cli import ingest, report, stages
+
+app = typer.Typer(name="navida-data", help="Build NaVIDA's HPAC-chunked IDS and VLN training data.",
+                  no_args_is_help=True, pretty_exceptions_enable=False, add_completion=False)
+app.add_typer(ingest.app, name="ingest")
+app.command("chunk", epilog="Example: navida-data chunk data/synth --p 0.7 --n 3 --seed 0")(stages.chunk)
+app.command("build-ids", epilog="Example: navida-data build-ids data/synth --embed-images")(stages.build_ids)
+app.command("build-vln", epilog="Example: navida-data build-vln data/synth --history 8")(stages.build_vln)
+app.command("build", epilog="Example: navida-data build pipelines/synthetic.toml --out shards")(stages.build)
+app.command("stats", epilog="Example: navida-data stats shards --plot stats.png")(report.stats)
+app.command("validate", epilog="Example: navida-data validate shards")(report.validate)
+app.command("inspect", epilog="Example: navida-data inspect shards --sample synth-s0-000000:ids:000 "
+            "--out sample.png")(report.inspect)
+app.command("schemas", epilog="Example: navida-data schemas --out schemas")(report.schemas)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"navida-data {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                       help="Print the version and exit.")) -> None:
+    """Build NaVIDA's HPAC-chunked IDS and VLN training data."""
+
+
+def main() -> None:
+    """Entry point: a NavidaError is one line on stderr and exit 1 (NAVIDA_DEBUG=1 for the traceback)."""
+    from navida_data.errors import NavidaError
+
+    try:
+        app(standalone_mode=False)
+    except NavidaError as e:
+        if os.environ.get("NAVIDA_DEBUG"):
+            raise
+        print(f"navida-data: error: {e}", file=sys.stderr)
+        sys.exit(1)
+    except typer.Exit as e:
+        sys.exit(e.exit_code)
+    except typer.Abort:
+        print("navida-data: aborted", file=sys.stderr)
+        sys.exit(130)
+    except KeyboardInterrupt:
+        print("navida-data: interrupted; run the same command again to resume", file=sys.stderr)
+        sys.exit(130)

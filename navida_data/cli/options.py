@@ -1,0 +1,20 @@
+"""Options shared by several commands, declared once."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+DatasetDir = Annotated[Path, typer.Argument(help="Dataset directory (made by `ingest`).", show_default=False)]
+OutDir = Annotated[Path, typer.Option("--out", "-o", help="Dataset directory to write.", show_default=False)]
+Workers = Annotated[int, typer.Option("--workers", "-j", help="Worker processes (0: one per core).")]
+Seed = Annotated[int, typer.Option("--seed", help="Seed; the same seed gives byte-identical shards.")]
+EmbedImages = Annotated[bool, typer.Option("--embed-images", help="Embed the images (Hugging Face Image) "
+                                           "instead of (episode_id, step) references.")]
+Overwrite = Annotated[bool, typer.Option("--overwrite", help="Replace a dataset already in --out.")]
+Strict = Annotated[bool, typer.Option("--strict", help="Fail at the first bad episode.")]
+MaxRejectFraction = Annotated[float, typer.Option("--max-reject-fraction",
+                                                  help="Fail when more than this fraction of episodes is rejected.")]
+MaxEpisodes = Annotated[int, typer.Option("--shard-episodes", help="Episodes per shard at most.")]

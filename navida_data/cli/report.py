@@ -1,0 +1,104 @@
+"""``stats``, ``validate``, ``inspect`` and ``schemas``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from navida_data.cli.options import DatasetDir
+from navida_data.cli.render import bar, console, hist_table, kv_table
+
+
+def stats(dataset: DatasetDir,
+          as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")] = False,
+          plot: Annotated[Path | None, typer.Option("--plot", help="Write the figures to this PNG.")] = None) -> None:
+    """Chunk-size distributions (the paper's figures), action mix, lengths and counts."""
+    from navida_data.stats import collect
+    from navida_data.stats import plot as draw
+
+    s = collect(dataset)
+    if plot is not None:
+        draw(s, plot)
+    if as_json:
+        typer.echo(json.dumps(s, indent=2, sort_keys=True))
+        return
+    counts = Table(title="episodes and frames per source/split", title_justify="left")
+    for c in ("source/split", "episodes", "frames"):
+        counts.add_column(c, justify="right")
+    for k, v in s["episodes"].items():
+        counts.add_row(k, f"{v:,}", f"{s['frames'].get(k, 0):,}")
+    console.print(counts)
+    console.print(kv_table("samples", {"ids": s["samples"]["ids"], "vln": s["samples"]["vln"],
+                                       "rejected episodes": s["rejected"]}))
+    for task in ("ids", "vln"):
+        t = s[task]
+        console.print(hist_table(f"{task.upper()}: atomic actions per chunk ({t['chunks']:,} chunks, "
+                                 f"{100 * t['fraction_3_to_5']:.1f}% in 3-5, mean {t['mean_atomic_per_chunk']:.2f})",
+                                 t["atomic_per_chunk"], "atomic"))
+        console.print(hist_table(f"{task.upper()}: sub-actions per chunk", t["sub_actions_per_chunk"], "sub-actions"))
+        pb = t["progress_bins"]
+        prog = Table(title=f"{task.upper()}: chunk size along normalised progress", title_justify="left")
+        for c in ("progress", "chunks", "mean atomic", "std", ""):
+            prog.add_column(c, justify="right" if c else "left")
+        top = max(pb["mean_atomic"]) or 1
+        for i, (n, mu, sd) in enumerate(zip(pb["count"], pb["mean_atomic"], pb["std_atomic"])):
+            prog.add_row(f"{i / 10:.1f}-{(i + 1) / 10:.1f}", f"{n:,}", f"{mu:.2f}", f"{sd:.2f}", bar(mu, top))
+        console.print(prog)
+    console.print(hist_table("atomic action mix", s["action_mix"], "action"))
+    console.print(hist_table("episode length (actions)", s["episode_length"], "actions"))
+    if plot is not None:
+        console.print(f"figures written to {plot}")
+
+
+def validate(dataset: DatasetDir,
+             no_hashes: Annotated[bool, typer.Option("--no-hashes", help="Skip the sha256 check of files.")] = False,
+             tolerance: Annotated[float, typer.Option("--tolerance", help="Replay tolerance in metres.")] = 0.1) -> None:
+    """Check schemas, hashes and invariants; replay episodes that carry ground truth."""
+    from navida_data.validate import MAX_LISTED, validate as run
+
+    rep = run(dataset, hashes=not no_hashes, replay_tolerance_m=tolerance)
+    t = Table(title=f"validate {dataset}", title_justify="left")
+    for c in ("check", "items", "problems"):
+        t.add_column(c, justify="right" if c != "check" else "left")
+    for check, nprob in rep.by_check().items():
+        t.add_row(check, f"{rep.checked.get(check, 0):,}", f"[red]{nprob}[/red]" if nprob else "0")
+    console.print(t)
+    if rep.replay:
+        mx = max(r["max_m"] for r in rep.replay)
+        mean = sum(r["mean_m"] for r in rep.replay) / len(rep.replay)
+        flagged = sum(not r["ok"] for r in rep.replay)
+        console.print(kv_table("replay against ground-truth locations", {
+            "episodes replayed": len(rep.replay), "max deviation (m)": f"{mx:.4f}",
+            "mean deviation (m)": f"{mean:.4f}", "over tolerance": flagged}))
+    for p in rep.problems[:MAX_LISTED]:
+        ep = f" episode {p.episode}" if p.episode else ""
+        console.print(f"[red]{p.check}[/red] {p.where}{ep}: {p.message}", highlight=False)
+    if len(rep.problems) > MAX_LISTED:
+        console.print(f"... and {len(rep.problems) - MAX_LISTED} more problems")
+    if not rep.ok:
+        raise typer.Exit(1)
+    console.print("[green]ok[/green]")
+
+
+def inspect(dataset: DatasetDir,
+            sample: Annotated[str, typer.Option("--sample", help="Sample id, e.g. synth-s0-000000:ids:000.")],
+            out: Annotated[Path, typer.Option("--out", "-o", help="PNG to write.")]) -> None:
+    """Draw one sample's images with its prompt and target to a PNG contact sheet."""
+    from navida_data.inspect_sample import contact_sheet
+
+    row = contact_sheet(dataset, sample, out)
+    console.print(kv_table(row["sample_id"], {"target": row["target_text"], "frames": [r["step"] for r in row["frames"]],
+                                              "written": str(out)}))
+
+
+def schemas(out: Annotated[Path, typer.Option("--out", "-o", help="Directory for the JSON files.")] = Path("schemas")
+            ) -> None:
+    """Export the versioned Arrow schemas as JSON (the files in schemas/)."""
+    from navida_data.schemas import export_schemas
+
+    for p in export_schemas(out):
+        console.print(str(p))

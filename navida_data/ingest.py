@@ -1,0 +1,240 @@
+"""The ingest stage: stream a source's episodes into episode-aligned trajectory and frame shards.
+
+Episodes are loaded on a process pool in input order and written by one writer, so shard
+contents never depend on the number of workers. A shard closes at an episode boundary once it
+holds ``max_rows`` frames or ``max_bytes`` of frame data (or ``max_episodes`` episodes); its
+progress record (files, input range, rejects, episode ids) is written after its files, so an
+interrupted ingest resumes after the last complete shard and ends with the same bytes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import shutil
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from navida_data import layout
+from navida_data.engine import default_workers, ordered_map, tracked
+from navida_data.errors import ConfigError, DatasetError, InputError, NavidaError, TooManyRejects
+from navida_data.manifest import load_manifest, save_manifest
+from navida_data.schemas import to_table
+from navida_data.shards import (FileRecord, ShardWriter, WriterConfig, remove_shard_files, write_bytes_atomic,
+                                write_json_atomic)
+from navida_data.sources.base import Episode, Source
+
+
+@dataclass(frozen=True)
+class IngestConfig:
+    """workers: processes loading episodes; strict: fail at the first bad episode;
+    max_reject_fraction: fail when more episodes than this are rejected; shard sizes."""
+
+    workers: int = 0
+    strict: bool = False
+    max_reject_fraction: float = 0.01
+    max_episodes: int = 10_000
+    writer: WriterConfig = field(default_factory=WriterConfig)
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.max_reject_fraction <= 1.0:
+            raise ConfigError(f"--max-reject-fraction must be in [0, 1], got {self.max_reject_fraction}")
+        if self.max_episodes < 1:
+            raise ConfigError(f"max_episodes must be >= 1, got {self.max_episodes}")
+
+    def resolved_workers(self) -> int:
+        return self.workers if self.workers > 0 else default_workers()
+
+
+@dataclass
+class IngestResult:
+    input_episodes: int
+    ingested: int
+    rejected: int
+    num_shards: int
+    frames: int
+    rejects: list[dict[str, Any]]
+    reason_counts: dict[str, int]
+    resumed_shards: int = 0
+    frameless: int = 0
+
+
+def _key(source: Source, cfg: IngestConfig) -> str:
+    doc = {"source": source.config(), "inputs": source.fingerprints(), "writer": asdict(cfg.writer),
+           "max_episodes": cfg.max_episodes}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _load(args: tuple[Source, Any]) -> Episode | InputError:
+    source, task = args
+    try:
+        return source.load(task)
+    except InputError as e:
+        return e
+
+
+class _ShardState:
+    def __init__(self, root: Path, shard: int, input_start: int, wcfg: WriterConfig) -> None:
+        self.root, self.shard, self.input_start = root, shard, input_start
+        self.input_end = input_start
+        for t in layout.STAGE_TABLES["ingest"]:
+            remove_shard_files(root, t, shard)
+        self.frames = ShardWriter(root, "frames", shard, WriterConfig(
+            max_rows=2**62, max_bytes=2**62, row_group_bytes=wcfg.row_group_bytes))
+        self.rows: list[dict[str, Any]] = []
+        self.rejects: list[dict[str, Any]] = []
+        self.frame_rows = 0
+        self.frame_bytes = 0
+
+    def add(self, ep: Episode) -> None:
+        self.rows.append(ep.row)
+        if ep.frames:
+            cols = {"episode_id": [ep.episode_id] * len(ep.frames), "step": [f.step for f in ep.frames],
+                    "image": [f.image for f in ep.frames], "format": [f.format for f in ep.frames],
+                    "width": [f.width for f in ep.frames], "height": [f.height for f in ep.frames]}
+            self.frames.write(to_table(cols, "frames"))
+            self.frame_rows += len(ep.frames)
+            self.frame_bytes += sum(len(f.image) for f in ep.frames)
+
+    def full(self, cfg: IngestConfig) -> bool:
+        return (len(self.rows) >= cfg.max_episodes or self.frame_rows >= cfg.writer.max_rows
+                or self.frame_bytes >= cfg.writer.max_bytes)
+
+    def close(self, key: str) -> dict[str, Any]:
+        frames = self.frames.close()
+        with ShardWriter(self.root, "trajectories", self.shard, WriterConfig(max_rows=2**62, max_bytes=2**62)) as w:
+            w.write(to_table(self.rows, "trajectories"))
+        record = {"key": key, "shard": self.shard, "input_start": self.input_start, "input_end": self.input_end,
+                  "episodes": [r["episode_id"] for r in self.rows], "frames_rows": self.frame_rows,
+                  "rejects": self.rejects, "frameless": sum(1 for r in self.rows if r["num_frames"] == 0),
+                  "files": {"trajectories": [f.to_dict() for f in w.records],
+                            "frames": [f.to_dict() for f in frames]}}
+        write_json_atomic(layout.progress_path(self.root, "ingest", self.shard), record)
+        return record
+
+    def abort(self) -> None:
+        self.frames.abort()
+
+
+def _valid_record(root: Path, rec: dict[str, Any], key: str) -> bool:
+    if rec.get("key") != key:
+        return False
+    for files in rec["files"].values():
+        for f in files:
+            p = root / f["path"]
+            if not p.exists() or p.stat().st_size != f["bytes"]:
+                return False
+    return True
+
+
+def _resume_records(root: Path, key: str) -> list[dict[str, Any]]:
+    out = []
+    for k in itertools.count():
+        p = layout.progress_path(root, "ingest", k)
+        if not p.exists():
+            break
+        try:
+            rec = json.loads(p.read_text())
+        except json.JSONDecodeError:
+            break
+        if not _valid_record(root, rec, key):
+            break
+        out.append(rec)
+    return out
+
+
+def prepare_out(root: Path, overwrite: bool) -> None:
+    """Refuse to mix datasets: ``root`` must be new, resumable, or explicitly overwritten."""
+    if overwrite and root.exists():
+        shutil.rmtree(root)
+    root.mkdir(parents=True, exist_ok=True)
+
+
+def run_ingest(source: Source, root: Path, cfg: IngestConfig, overwrite: bool = False) -> IngestResult:
+    """Ingest ``source`` into ``root``; resumes an interrupted ingest of the same input and config."""
+    prepare_out(root, overwrite)
+    key = _key(source, cfg)
+    m = load_manifest(root, required=False)
+    old = m["stages"].get("ingest")
+    if old and old.get("key") != key:
+        raise DatasetError(f"{root} already holds a dataset ingested from another input or config; "
+                           f"pass --overwrite to replace it, or choose another --out")
+    done = _resume_records(root, key)
+    # anything after the resumable prefix is stale
+    for stale in sorted((root / layout.PROGRESS_DIR / "ingest").glob("shard-*.json"))[len(done):]:
+        stale.unlink()
+    start = done[-1]["input_end"] if done else 0
+    records = list(done)
+    seen: set[str] = {e for r in done for e in r["episodes"]}
+    tasks: Iterator[Any] = itertools.islice(source.iter_tasks(), start, None)
+    total = source.count()
+    state = _ShardState(root, len(records), start, cfg.writer)
+    results = ordered_map(_load, ((source, t) for t in tasks), cfg.resolved_workers())
+    n_input = start
+    try:
+        for res in tracked(results, f"ingest {source.name}", None if total is None else total - start):
+            if isinstance(res, Episode) and res.episode_id in seen:
+                res = InputError(res.origin or source.name,
+                                 f"duplicate episode id {res.episode_id!r}", res.episode_id, kind="duplicate")
+            if isinstance(res, InputError):
+                if cfg.strict:
+                    raise res
+                state.rejects.append({"input_index": n_input, **res.to_record()})
+            else:
+                if state.full(cfg) and state.rows:
+                    records.append(state.close(key))
+                    state = _ShardState(root, len(records), n_input, cfg.writer)
+                seen.add(res.episode_id)
+                state.add(res)
+            n_input += 1
+            state.input_end = n_input
+    except BaseException:
+        state.abort()
+        raise
+    if state.rows or state.rejects or not records:
+        records.append(state.close(key))
+    else:
+        state.abort()
+    return _finish(root, source, cfg, key, records, m, resumed=len(done))
+
+
+def _finish(root: Path, source: Source, cfg: IngestConfig, key: str, records: list[dict[str, Any]],
+            m: dict[str, Any], resumed: int) -> IngestResult:
+    rejects = [r for rec in records for r in rec["rejects"]]
+    write_bytes_atomic(root / layout.REJECTS, "".join(json.dumps(r, sort_keys=True) + "\n" for r in rejects).encode())
+    ingested = sum(len(r["episodes"]) for r in records)
+    n_input = records[-1]["input_end"] if records else 0
+    reasons: dict[str, int] = {}
+    for r in rejects:
+        reasons[r["kind"]] = reasons.get(r["kind"], 0) + 1
+    result = IngestResult(n_input, ingested, len(rejects), len(records),
+                          sum(r["frames_rows"] for r in records), rejects, reasons, resumed,
+                          sum(r.get("frameless", 0) for r in records))
+    if n_input != ingested + len(rejects):  # pragma: no cover - an internal invariant
+        raise NavidaError(f"ingest counts do not add up: {n_input} != {ingested} + {len(rejects)}")
+    exceeded = n_input > 0 and len(rejects) / n_input > cfg.max_reject_fraction
+    m["stages"] = {"ingest": {
+        "complete": not exceeded, "key": key, "source": source.config(), "inputs": source.fingerprints(),
+        "config": {"max_episodes": cfg.max_episodes, "writer": asdict(cfg.writer),
+                   "max_reject_fraction": cfg.max_reject_fraction, "strict": cfg.strict},
+        "num_shards": len(records),
+        "counts": {"input_episodes": n_input, "ingested": ingested, "rejected": len(rejects),
+                   "frames": result.frames, "episodes_without_frames": result.frameless,
+                   "rejects_by_kind": dict(sorted(reasons.items()))},
+        "files": {t: [f for rec in records for f in rec["files"][t]] for t in layout.STAGE_TABLES["ingest"]},
+    }}
+    for stage in layout.DOWNSTREAM["ingest"]:
+        for t in layout.STAGE_TABLES[stage]:
+            shutil.rmtree(root / t, ignore_errors=True)
+        shutil.rmtree(root / layout.PROGRESS_DIR / stage, ignore_errors=True)
+    save_manifest(root, m)
+    if exceeded:
+        raise TooManyRejects(len(rejects), n_input, cfg.max_reject_fraction, str(root / layout.REJECTS))
+    return result
+
+
+def file_records(m: dict[str, Any], stage: str, table: str) -> list[FileRecord]:
+    return [FileRecord(**f) for f in m["stages"][stage]["files"][table]]

@@ -1,0 +1,1 @@
+"""Training samples: IDS triplets and chunked VLN samples, with NaVIDA's prompts."""

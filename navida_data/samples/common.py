@@ -1,0 +1,77 @@
+"""Shared parts of the sample builders: shard inputs, frame lookup and writing."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from navida_data.actions import Units
+from navida_data.errors import DatasetError
+from navida_data.grammar import Style, SubAction, render
+from navida_data.shards import read_shard
+
+
+@dataclass(frozen=True)
+class SampleConfig:
+    """embed_images: write the images into the samples (Hugging Face ``Image``) instead of
+    (episode_id, step) references; style: text style of the targets."""
+
+    embed_images: bool = False
+    style: Style = Style.navida
+
+
+def load_inputs(root: Path, shard: int, task: str) -> tuple[list[dict[str, Any]], dict[str, list[dict[str, Any]]]]:
+    """The shard's trajectory rows and each episode's chunks for ``task``."""
+    traj = read_shard(root, "trajectories", shard, columns=[
+        "episode_id", "source", "split", "trajectory_id", "instructions", "num_frames", "actions",
+        "forward_m", "turn_deg"]).to_pylist()
+    chunks = read_shard(root, "chunks", shard)
+    by_ep = {eid: cs for eid, t, cs in zip(chunks.column("episode_id").to_pylist(),
+                                           chunks.column("task").to_pylist(),
+                                           chunks.column("chunks").to_pylist()) if t == task}
+    for row in traj:
+        if row["episode_id"] not in by_ep:
+            raise DatasetError(f"{root}: shard {shard} has no {task} chunks for episode {row['episode_id']}; "
+                               f"run `navida-data chunk {root}` again")
+        if row["num_frames"] == 0:
+            raise DatasetError(
+                f"{root}: episode {row['episode_id']} has no frames, and {task} samples need images; "
+                f"ingest the source with its frames (e.g. `navida-data ingest vlnce ... --frames DIR`). "
+                f"chunk, stats and validate work without frames")
+        if row["num_frames"] != len(row["actions"]) + 1:
+            raise DatasetError(f"{root}: episode {row['episode_id']} has {row['num_frames']} frames for "
+                               f"{len(row['actions'])} actions (expected actions + 1)")
+    return traj, by_ep
+
+
+def frame_lookup(root: Path, shard: int) -> dict[tuple[str, int], bytes]:
+    frames = read_shard(root, "frames", shard, columns=["episode_id", "step", "image"])
+    return {(e, s): b for e, s, b in zip(frames.column("episode_id").to_pylist(),
+                                         frames.column("step").to_pylist(),
+                                         frames.column("image").to_pylist())}
+
+
+def subs_of(chunk: dict[str, Any]) -> list[SubAction]:
+    return [SubAction(int(s["action"]), int(s["count"])) for s in chunk["sub_actions"]]
+
+
+def target_fields(chunk: dict[str, Any], units: Units, style: Style) -> dict[str, Any]:
+    subs = subs_of(chunk)
+    return {"target_text": render(subs, units, style),
+            "target": [{"action": s.action, "count": s.count} for s in subs]}
+
+
+def images_of(refs: list[dict[str, Any]], lookup: dict[tuple[str, int], bytes], root: Path) -> list[dict[str, Any]]:
+    out = []
+    for r in refs:
+        b = lookup.get((r["episode_id"], r["step"]))
+        if b is None:
+            raise DatasetError(f"{root}: frame {r['step']} of episode {r['episode_id']} is missing")
+        out.append({"bytes": b, "path": f"{r['episode_id']}/frame_{r['step']}"})
+    return out
+
+
+def dump_config(cfg: SampleConfig) -> str:
+    return json.dumps({"embed_images": cfg.embed_images, "style": cfg.style.value})

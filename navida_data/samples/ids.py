@@ -1,0 +1,73 @@
+"""IDS triplets: (frame t, frame t + k, chunk text), one per chunk, ``stop``-only chunks dropped.
+
+IDS does not depend on language: episodes that share a trajectory give their triplets once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from navida_data.actions import Action, Units
+from navida_data.samples.common import SampleConfig, frame_lookup, images_of, load_inputs, target_fields
+from navida_data.samples.prompts import IDS_PROMPT, SYSTEM_PROMPT
+from navida_data.schemas import to_table
+from navida_data.shards import FileRecord, ShardWriter
+from navida_data.stage import run_stage
+
+
+@dataclass(frozen=True)
+class IDSConfig(SampleConfig):
+    pass
+
+
+def is_stop_only(chunk: dict[str, Any]) -> bool:
+    subs = chunk["sub_actions"]
+    return len(subs) == 1 and subs[0]["action"] == Action.STOP
+
+
+def ids_samples(row: dict[str, Any], chunks: list[dict[str, Any]], cfg: SampleConfig) -> list[dict[str, Any]]:
+    """The IDS samples of one episode (pure)."""
+    units = Units(row["forward_m"], row["turn_deg"])
+    eid = row["episode_id"]
+    out = []
+    for c, chunk in enumerate(chunks):
+        if is_stop_only(chunk):
+            continue
+        t, k = chunk["start_step"], chunk["num_atomic"]
+        out.append({
+            "sample_id": f"{eid}:ids:{c:03d}", "episode_id": eid, "source": row["source"], "split": row["split"],
+            "chunk_index": c, "start_step": t, "goal_step": t + k, "num_atomic": k,
+            "system_prompt": SYSTEM_PROMPT, "prompt": IDS_PROMPT, **target_fields(chunk, units, cfg.style),
+            "forward_m": units.forward_m, "turn_deg": units.turn_deg,
+            "frames": [{"episode_id": eid, "step": t}, {"episode_id": eid, "step": t + k}],
+        })
+    return out
+
+
+def ids_shard(root: Path, shard: int, cfg: IDSConfig) -> tuple[dict[str, list[FileRecord]], dict[str, int]]:
+    traj, by_ep = load_inputs(root, shard, "ids")
+    lookup = frame_lookup(root, shard) if cfg.embed_images else {}
+    schema = "ids_embedded" if cfg.embed_images else "ids"
+    seen_traj: set[str] = set()
+    n = dropped = 0
+    with ShardWriter(root, "ids", shard, schema_name=schema) as w:
+        for row in traj:
+            tid = row["trajectory_id"] or row["episode_id"]
+            if tid in seen_traj:
+                continue
+            seen_traj.add(tid)
+            samples = ids_samples(row, by_ep[row["episode_id"]], cfg)
+            dropped += len(by_ep[row["episode_id"]]) - len(samples)
+            if cfg.embed_images:
+                for s in samples:
+                    s["images"] = images_of(s["frames"], lookup, root)
+            if samples:
+                w.write(to_table(samples, schema))
+            n += len(samples)
+    return {"ids": w.records}, {"samples": n, "dropped_stop_chunks": dropped, "trajectories": len(seen_traj)}
+
+
+def run_build_ids(root: Path, cfg: IDSConfig, workers: int = 0) -> dict[str, Any]:
+    return run_stage(root, "ids", cfg, ids_shard, workers, "build-ids")

@@ -1,0 +1,83 @@
+"""Chunked VLN samples: one per chunk and instruction, with up to ``history`` history frames.
+
+History of a chunk starting at step t: frames 0..t-1 subsampled to ``history`` keeping both
+ends (index ``round(i * (L - 1) / (history - 1))``, Python's round), all of them when
+L <= history; at t = 0 the current frame is the single history image.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from navida_data.actions import Units
+from navida_data.errors import ConfigError
+from navida_data.samples.common import SampleConfig, frame_lookup, images_of, load_inputs, target_fields
+from navida_data.samples.prompts import SYSTEM_PROMPT, vln_prompt
+from navida_data.schemas import to_table
+from navida_data.shards import FileRecord, ShardWriter
+from navida_data.stage import run_stage
+
+
+@dataclass(frozen=True)
+class VLNConfig(SampleConfig):
+    history: int = 8
+
+    def __post_init__(self) -> None:
+        if self.history < 2:
+            raise ConfigError(f"--history must be >= 2 (both ends are kept), got {self.history}")
+
+
+def history_steps(t: int, history: int = 8) -> list[int]:
+    """History frame indices for a chunk starting at step ``t``."""
+    if t == 0:
+        return [0]
+    if t <= history:
+        return list(range(t))
+    return [round(i * (t - 1) / (history - 1)) for i in range(history)]
+
+
+def vln_samples(row: dict[str, Any], chunks: list[dict[str, Any]], cfg: VLNConfig) -> list[dict[str, Any]]:
+    """The VLN samples of one episode (pure)."""
+    units = Units(row["forward_m"], row["turn_deg"])
+    eid = row["episode_id"]
+    out = []
+    for j, ins in enumerate(row["instructions"]):
+        prompt = vln_prompt(ins["text"])
+        for c, chunk in enumerate(chunks):
+            t = chunk["start_step"]
+            hist = history_steps(t, cfg.history)
+            out.append({
+                "sample_id": f"{eid}:vln:{j:02d}:{c:03d}", "episode_id": eid, "source": row["source"],
+                "split": row["split"], "chunk_index": c, "start_step": t, "instruction_index": j,
+                "instruction": ins["text"], "language": ins["language"], "history_steps": hist,
+                "num_atomic": chunk["num_atomic"], "system_prompt": SYSTEM_PROMPT, "prompt": prompt,
+                **target_fields(chunk, units, cfg.style), "forward_m": units.forward_m,
+                "turn_deg": units.turn_deg,
+                "frames": [{"episode_id": eid, "step": s} for s in hist] + [{"episode_id": eid, "step": t}],
+            })
+    return out
+
+
+def vln_shard(root: Path, shard: int, cfg: VLNConfig) -> tuple[dict[str, list[FileRecord]], dict[str, int]]:
+    traj, by_ep = load_inputs(root, shard, "vln")
+    lookup = frame_lookup(root, shard) if cfg.embed_images else {}
+    schema = "vln_embedded" if cfg.embed_images else "vln"
+    n = no_instruction = 0
+    with ShardWriter(root, "vln", shard, schema_name=schema) as w:
+        for row in traj:
+            if not row["instructions"]:
+                no_instruction += 1
+                continue
+            samples = vln_samples(row, by_ep[row["episode_id"]], cfg)
+            if cfg.embed_images:
+                for s in samples:
+                    s["images"] = images_of(s["frames"], lookup, root)
+            w.write(to_table(samples, schema))
+            n += len(samples)
+    return {"vln": w.records}, {"samples": n, "episodes_without_instructions": no_instruction}
+
+
+def run_build_vln(root: Path, cfg: VLNConfig, workers: int = 0) -> dict[str, Any]:
+    return run_stage(root, "vln", cfg, vln_shard, workers, "build-vln")

@@ -1,0 +1,202 @@
+"""Versioned Arrow schemas of every table: the single source of truth.
+
+``schemas/*.json`` is exported from here (``navida-data schemas --out schemas``) and a test fails
+when the two differ. Writers cast to these schemas (:func:`to_table`); readers validate
+(:func:`check_schema`). The ``ids`` and ``vln`` schemas carry Hugging Face feature metadata so
+``datasets`` decodes them without a loading script; their ``*_embedded`` variants add an
+``images`` column of ``datasets.Image`` structs.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+
+from navida_data.errors import SchemaError
+
+SCHEMA_VERSION = 1
+
+POSE = pa.struct([("x", pa.float64()), ("y", pa.float64()), ("z", pa.float64()), ("yaw", pa.float64())])
+INSTRUCTION = pa.struct([("text", pa.string()), ("language", pa.string()), ("instruction_id", pa.string())])
+SUB_ACTION = pa.struct([("action", pa.int8()), ("count", pa.int8())])
+FRAME_REF = pa.struct([("episode_id", pa.string()), ("step", pa.int32())])
+HF_IMAGE = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
+CHUNK = pa.struct([("start_step", pa.int32()), ("num_atomic", pa.int32()),
+                   ("sub_actions", pa.list_(SUB_ACTION))])
+
+
+def _f(name: str, type_: pa.DataType, nullable: bool = False, doc: str = "") -> pa.Field:
+    return pa.field(name, type_, nullable=nullable, metadata={"doc": doc} if doc else None)
+
+
+TRAJECTORIES = pa.schema([
+    _f("episode_id", pa.string(), doc="unique id of the episode in the dataset"),
+    _f("source", pa.string(), doc="synthetic, navida, streamvln, vlnce, mcap"),
+    _f("split", pa.string(), doc="split as named by the source"),
+    _f("scene_id", pa.string()),
+    _f("trajectory_id", pa.string(), True, "episodes with the same trajectory share frames and actions"),
+    _f("instructions", pa.list_(INSTRUCTION), doc="one or more instructions (may be empty for robot logs)"),
+    _f("actions", pa.list_(pa.int8()), doc="atomic action ids, 0 STOP 1 FORWARD 2 TURN_LEFT 3 TURN_RIGHT"),
+    _f("poses", pa.list_(POSE), True, "one pose per frame (len(actions) + 1), Habitat convention, y up"),
+    _f("timestamps_ns", pa.list_(pa.int64()), True, "one timestamp per frame, integer nanoseconds"),
+    _f("forward_m", pa.float64(), doc="metres per FORWARD"),
+    _f("turn_deg", pa.float64(), doc="degrees per TURN"),
+    _f("num_frames", pa.int32(), doc="frames stored for the episode (0 when the source has none)"),
+    _f("info", pa.string(), True, "source-specific JSON (e.g. geodesic distance, gt locations)"),
+])
+
+FRAMES = pa.schema([
+    _f("episode_id", pa.string()),
+    _f("step", pa.int32(), doc="frame k is the view before action k"),
+    _f("image", pa.binary(), doc="encoded bytes as stored by the source (JPEG or PNG)"),
+    _f("format", pa.string(), doc="jpeg or png"),
+    _f("width", pa.int32()),
+    _f("height", pa.int32()),
+])
+
+CHUNKS = pa.schema([
+    _f("episode_id", pa.string()),
+    _f("task", pa.string(), doc="vln or ids"),
+    _f("num_actions", pa.int32()),
+    _f("chunks", pa.list_(CHUNK), doc="HPAC chunks in order; they concatenate to the episode's actions"),
+])
+
+_SAMPLE_COMMON = [
+    _f("sample_id", pa.string()),
+    _f("episode_id", pa.string()),
+    _f("source", pa.string()),
+    _f("split", pa.string()),
+    _f("chunk_index", pa.int32()),
+    _f("start_step", pa.int32(), doc="step of the current frame (the chunk's first action)"),
+    _f("num_atomic", pa.int32(), doc="atomic actions in the target chunk"),
+    _f("system_prompt", pa.string()),
+    _f("prompt", pa.string()),
+    _f("target_text", pa.string(), doc="the chunk in the action grammar"),
+    _f("target", pa.list_(SUB_ACTION), doc="the chunk as structured sub-actions"),
+    _f("forward_m", pa.float64()),
+    _f("turn_deg", pa.float64()),
+    _f("frames", pa.list_(FRAME_REF), doc="the images of the sample, in prompt order"),
+]
+
+IDS = pa.schema(_SAMPLE_COMMON[:6] + [
+    _f("goal_step", pa.int32(), doc="step of the goal frame: start_step + num_atomic"),
+] + _SAMPLE_COMMON[6:])
+
+VLN = pa.schema(_SAMPLE_COMMON[:6] + [
+    _f("instruction_index", pa.int32()),
+    _f("instruction", pa.string()),
+    _f("language", pa.string()),
+    _f("history_steps", pa.list_(pa.int32()), doc="history frames, ascending, all before start_step"),
+] + _SAMPLE_COMMON[6:])
+
+
+def _hf_feature(t: pa.DataType) -> Any:
+    if pa.types.is_list(t):
+        return {"feature": _hf_feature(t.value_type), "_type": "List"}
+    if pa.types.is_struct(t):
+        if t.equals(HF_IMAGE):
+            return {"_type": "Image"}
+        return {t.field(i).name: _hf_feature(t.field(i).type) for i in range(t.num_fields)}
+    dtype = {"binary": "binary", "string": "string"}.get(str(t), str(t))
+    return {"dtype": dtype, "_type": "Value"}
+
+
+def _with_hf(schema: pa.Schema, name: str) -> pa.Schema:
+    # datasets only trusts the feature metadata of fields that equal its own, which are nullable;
+    # non-null is checked by navida-data's validator instead.
+    schema = pa.schema([f.with_nullable(True) for f in schema])
+    feats = {f.name: _hf_feature(f.type) for f in schema}
+    md = {b"huggingface": json.dumps({"info": {"features": feats}}).encode(),
+          b"navida_data": json.dumps({"table": name, "schema_version": SCHEMA_VERSION}).encode()}
+    return schema.with_metadata(md)
+
+
+def _versioned(schema: pa.Schema, name: str) -> pa.Schema:
+    return schema.with_metadata(
+        {b"navida_data": json.dumps({"table": name, "schema_version": SCHEMA_VERSION}).encode()})
+
+
+SCHEMAS: dict[str, pa.Schema] = {
+    "trajectories": _versioned(TRAJECTORIES, "trajectories"),
+    "frames": _versioned(FRAMES, "frames"),
+    "chunks": _versioned(CHUNKS, "chunks"),
+    "ids": _with_hf(IDS, "ids"),
+    "vln": _with_hf(VLN, "vln"),
+    "ids_embedded": _with_hf(IDS.append(_f("images", pa.list_(HF_IMAGE))), "ids_embedded"),
+    "vln_embedded": _with_hf(VLN.append(_f("images", pa.list_(HF_IMAGE))), "vln_embedded"),
+}
+
+
+def get_schema(name: str) -> pa.Schema:
+    try:
+        return SCHEMAS[name]
+    except KeyError:
+        raise SchemaError(name, f"unknown table; known: {sorted(SCHEMAS)}") from None
+
+
+def to_table(columns: Mapping[str, Sequence[Any]] | Sequence[Mapping[str, Any]], name: str) -> pa.Table:
+    """Build a table of schema ``name`` from columns or rows, casting and checking as it goes."""
+    schema = get_schema(name)
+    try:
+        if isinstance(columns, Mapping):
+            return pa.Table.from_pydict(dict(columns), schema=schema)
+        return pa.Table.from_pylist(list(columns), schema=schema)
+    except (pa.ArrowInvalid, pa.ArrowTypeError, KeyError, TypeError) as e:
+        raise SchemaError(name, f"cannot cast to schema v{SCHEMA_VERSION}: {e}") from e
+
+
+def check_schema(table_schema: pa.Schema, name: str, where: str) -> None:
+    """Raise :class:`SchemaError` naming ``where`` if ``table_schema`` differs from ``name``'s."""
+    want = get_schema(name)
+    if table_schema.equals(want, check_metadata=False):
+        return
+    have = {f.name: f for f in table_schema}
+    problems = []
+    for f in want:
+        g = have.pop(f.name, None)
+        if g is None:
+            problems.append(f"missing column {f.name!r}")
+        elif not g.type.equals(f.type):
+            problems.append(f"column {f.name!r} is {g.type}, expected {f.type}")
+        elif g.nullable != f.nullable:
+            problems.append(f"column {f.name!r} nullable={g.nullable}, expected {f.nullable}")
+    problems += [f"unexpected column {n!r}" for n in have]
+    if not problems:
+        problems.append("column order differs")
+    raise SchemaError(where, f"does not match the {name} schema v{SCHEMA_VERSION}: " + "; ".join(problems))
+
+
+def _type_json(t: pa.DataType) -> Any:
+    if pa.types.is_list(t):
+        return {"list": _type_json(t.value_type)}
+    if pa.types.is_struct(t):
+        return {"struct": [_field_json(t.field(i)) for i in range(t.num_fields)]}
+    return str(t)
+
+
+def _field_json(f: pa.Field) -> dict[str, Any]:
+    out: dict[str, Any] = {"name": f.name, "type": _type_json(f.type), "nullable": f.nullable}
+    if f.metadata and b"doc" in f.metadata:
+        out["doc"] = f.metadata[b"doc"].decode()
+    return out
+
+
+def schema_json(name: str) -> str:
+    """The JSON export of schema ``name`` (what ``schemas/<name>.json`` holds)."""
+    s = get_schema(name)
+    doc = {"table": name, "schema_version": SCHEMA_VERSION, "fields": [_field_json(f) for f in s]}
+    return json.dumps(doc, indent=2) + "\n"
+
+
+def export_schemas(out_dir: Path) -> list[Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name in SCHEMAS:
+        p = out_dir / f"{name}.json"
+        p.write_text(schema_json(name))
+        paths.append(p)
+    return paths

@@ -1,0 +1,1 @@
+"""Input adapters. Each turns one external format into :class:`~navida_data.sources.base.Episode`s."""

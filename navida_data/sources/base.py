@@ -1,0 +1,113 @@
+"""What every source yields: episodes with their trajectory row and encoded frames.
+
+A source is a small picklable object. ``iter_tasks`` lists cheap work descriptors in input
+order (one per input episode); ``load`` turns one into an :class:`Episode` (on a worker process)
+or raises :class:`~navida_data.errors.InputError` naming the file, the episode and what is wrong.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import cv2
+import numpy as np
+
+from navida_data.errors import InputError
+
+
+@dataclass(frozen=True)
+class Frame:
+    step: int
+    image: bytes
+    format: str
+    width: int
+    height: int
+
+
+@dataclass
+class Episode:
+    """One trajectory row (schema ``trajectories``) and its frames in step order."""
+
+    row: dict[str, Any]
+    frames: list[Frame] = field(default_factory=list)
+    origin: str = ""
+    """The input file the episode came from (named in errors)."""
+
+    @property
+    def episode_id(self) -> str:
+        return str(self.row["episode_id"])
+
+
+class Source(Protocol):
+    name: str
+
+    def config(self) -> dict[str, Any]: ...
+
+    def fingerprints(self) -> dict[str, str]: ...
+
+    def iter_tasks(self) -> Iterator[Any]: ...
+
+    def count(self) -> int | None: ...
+
+    def load(self, task: Any) -> Episode: ...
+
+
+def fingerprint_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return "sha256:" + h.hexdigest()
+
+
+DEFAULT_MAX_PIXELS = 4096 * 4096
+
+
+def image_header(data: bytes) -> tuple[str, int, int] | None:
+    """(format, width, height) read from a JPEG or PNG header without decoding; None if unknown."""
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24:
+        return "png", int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    if data[:2] == b"\xff\xd8":
+        i = 2
+        n = len(data)
+        while i + 9 < n:
+            if data[i] != 0xFF:
+                return None
+            marker = data[i + 1]
+            if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+                i += 2
+                continue
+            length = int.from_bytes(data[i + 2:i + 4], "big")
+            if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+                h = int.from_bytes(data[i + 5:i + 7], "big")
+                w = int.from_bytes(data[i + 7:i + 9], "big")
+                return "jpeg", w, h
+            i += 2 + length
+    return None
+
+
+def check_image(data: bytes, file: str, episode: str, max_pixels: int = DEFAULT_MAX_PIXELS,
+                decode: bool = True) -> Frame:
+    """Validate one encoded image: header, pixel limit (before decoding), then a full decode."""
+    if len(data) == 0:
+        raise InputError(file, "image file is empty (0 bytes)", episode, kind="bad_image")
+    head = image_header(data)
+    if head is None:
+        raise InputError(file, "not a JPEG or PNG image (unreadable header)", episode, kind="bad_image")
+    fmt, w, h = head
+    if w <= 0 or h <= 0:
+        raise InputError(file, f"image header declares {w}x{h} pixels", episode, kind="bad_image")
+    if w * h > max_pixels:
+        raise InputError(file, f"image header declares {w}x{h} = {w * h} pixels, over the limit of "
+                         f"{max_pixels} (--max-pixels); refused before decoding", episode, kind="too_large")
+    if decode:
+        arr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+        if arr is None or arr.shape[0] != h or arr.shape[1] != w:
+            raise InputError(file, "image is truncated or cannot be decoded", episode, kind="bad_image")
+        if fmt == "jpeg" and not data.rstrip(b"\x00").endswith(b"\xff\xd9"):
+            raise InputError(file, "JPEG is truncated (no end-of-image marker)", episode, kind="bad_image")
+    return Frame(0, data, fmt, w, h)

@@ -1,0 +1,110 @@
+"""The per-shard stage runner shared by chunk, build-ids and build-vln.
+
+Every such stage is a pure function of (input shard, frozen config, seed). The runner skips
+shards whose progress record (written after the shard's files) matches the stage's key, runs the
+rest on the local engine, and records the stage in the manifest once every shard is done. When a
+stage re-runs with another config, its old outputs and everything downstream are removed first.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, is_dataclass
+from pathlib import Path
+from typing import Any
+
+from navida_data import layout
+from navida_data.engine import default_workers, ordered_map, tracked
+from navida_data.manifest import load_manifest, require_stage, save_manifest, shard_ids
+from navida_data.shards import FileRecord, write_json_atomic
+
+ShardFn = Callable[[Path, int, Any], tuple[dict[str, list[FileRecord]], dict[str, int]]]
+UPSTREAM = {"chunk": ("ingest",), "ids": ("ingest", "chunk"), "vln": ("ingest", "chunk")}
+HINTS = {"ingest": "navida-data ingest ...", "chunk": "navida-data chunk DIR"}
+
+
+@dataclass(frozen=True)
+class _Job:
+    root: Path
+    stage: str
+    shard: int
+    key: str
+    params: Any
+    fn: ShardFn
+
+
+def _run_job(job: _Job) -> dict[str, Any]:
+    files, counts = job.fn(job.root, job.shard, job.params)
+    rec = {"key": job.key, "shard": job.shard, "counts": counts,
+           "files": {t: [f.to_dict() for f in fs] for t, fs in files.items()}}
+    write_json_atomic(layout.progress_path(job.root, job.stage, job.shard), rec)
+    return rec
+
+
+def _load_record(root: Path, stage: str, shard: int, key: str) -> dict[str, Any] | None:
+    p = layout.progress_path(root, stage, shard)
+    if not p.exists():
+        return None
+    try:
+        rec: dict[str, Any] = json.loads(p.read_text())
+    except json.JSONDecodeError:
+        return None
+    if rec.get("key") != key:
+        return None
+    for fs in rec["files"].values():
+        for f in fs:
+            q = root / f["path"]
+            if not q.exists() or q.stat().st_size != f["bytes"]:
+                return None
+    return rec
+
+
+def clear_stage(root: Path, stage: str) -> None:
+    """Remove a stage's outputs and progress, and those of every stage downstream of it."""
+    for s in (stage, *layout.DOWNSTREAM[stage]):
+        for t in layout.STAGE_TABLES[s]:
+            shutil.rmtree(root / t, ignore_errors=True)
+        shutil.rmtree(root / layout.PROGRESS_DIR / s, ignore_errors=True)
+
+
+def run_stage(root: Path, stage: str, params: Any, fn: ShardFn, workers: int = 0,
+              desc: str | None = None) -> dict[str, Any]:
+    """Run ``fn`` over every shard of the dataset at ``root``; returns the stage's manifest entry."""
+    m = load_manifest(root)
+    upstream = {u: require_stage(m, root, u, HINTS.get(u, u))["key"] for u in UPSTREAM[stage]}
+    config = asdict(params) if is_dataclass(params) else dict(params)
+    key = hashlib.sha256(json.dumps({"stage": stage, "config": config, "upstream": upstream},
+                                    sort_keys=True, default=str).encode()).hexdigest()[:16]
+    old = m["stages"].get(stage)
+    if old is not None and old.get("key") != key:
+        clear_stage(root, stage)
+        for s in (stage, *layout.DOWNSTREAM[stage]):
+            m["stages"].pop(s, None)
+        save_manifest(root, m)
+    shards = shard_ids(m)
+    records: dict[int, dict[str, Any]] = {}
+    todo = []
+    for k in shards:
+        rec = _load_record(root, stage, k, key)
+        if rec is None:
+            todo.append(_Job(root, stage, k, key, params, fn))
+        else:
+            records[k] = rec
+    n = workers if workers > 0 else default_workers()
+    for rec in tracked(ordered_map(_run_job, todo, min(n, max(len(todo), 1))), desc or stage, len(todo)):
+        records[rec["shard"]] = rec
+    ordered = [records[k] for k in shards]
+    counts: dict[str, int] = {}
+    for rec in ordered:
+        for c, v in rec["counts"].items():
+            counts[c] = counts.get(c, 0) + v
+    tables = layout.STAGE_TABLES[stage]
+    entry = {"complete": True, "key": key, "config": config, "upstream": upstream, "counts": counts,
+             "files": {t: [f for rec in ordered for f in rec["files"].get(t, [])] for t in tables}}
+    m = load_manifest(root)
+    m["stages"][stage] = entry
+    save_manifest(root, m)
+    return {**entry, "resumed_shards": len(shards) - len(todo)}

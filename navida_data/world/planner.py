@@ -1,0 +1,143 @@
+"""Shortest-path trajectories with VLN-CE kinematics (0.25 m forward, 15 deg turns, STOP at goal).
+
+A geodesic distance field to the goal is computed on the cells with enough clearance; the agent
+looks ahead along the descending path to the farthest point it can see, turns toward it when it
+is more than half a turn off, walks forward otherwise, and stops within ``STOP_RADIUS_M``.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+
+import cv2
+import numpy as np
+
+from navida_data.actions import Action, Pose, Units, wrap_angle
+from navida_data.world.floorplan import CELL_M, FloorPlan
+
+CLEARANCE_CELLS = 2.0
+STOP_RADIUS_M = 0.25
+REACHED_M = 0.3
+REAIM_M = 0.2
+REAIM_HYSTERESIS = math.radians(4.0)
+MAX_STEPS = 500
+
+
+def walkable(plan: FloorPlan) -> np.ndarray:
+    """Cells whose centre is at least ``CLEARANCE_CELLS`` from any obstacle."""
+    free = (plan.grid == 0).astype(np.uint8)
+    return cv2.distanceTransform(free, cv2.DIST_L2, 5) >= CLEARANCE_CELLS
+
+
+def geodesic(ok: np.ndarray, goal: tuple[int, int]) -> np.ndarray:
+    """8-connected shortest distance (in cells) from every walkable cell to ``goal``."""
+    rows, cols = ok.shape
+    dist = np.full(ok.shape, np.inf)
+    dist[goal] = 0.0
+    heap = [(0.0, goal[0], goal[1])]
+    steps = [(-1, 0, 1.0), (1, 0, 1.0), (0, -1, 1.0), (0, 1, 1.0),
+             (-1, -1, math.sqrt(2)), (-1, 1, math.sqrt(2)), (1, -1, math.sqrt(2)), (1, 1, math.sqrt(2))]
+    while heap:
+        d, r, c = heapq.heappop(heap)
+        if d > dist[r, c]:
+            continue
+        for dr, dc, w in steps:
+            rr, cc = r + dr, c + dc
+            if 0 <= rr < rows and 0 <= cc < cols and ok[rr, cc]:
+                if dr and dc and not (ok[r + dr, c] and ok[r, c + dc]):
+                    continue
+                nd = d + w
+                if nd < dist[rr, cc]:
+                    dist[rr, cc] = nd
+                    heapq.heappush(heap, (nd, rr, cc))
+    return dist
+
+
+def _line_clear(ok: np.ndarray, x0: float, z0: float, x1: float, z1: float) -> bool:
+    n = max(2, int(math.hypot(x1 - x0, z1 - z0) / (CELL_M * 0.4)) + 1)
+    xs = np.linspace(x0, x1, n) / CELL_M
+    zs = np.linspace(z0, z1, n) / CELL_M
+    return bool(ok[zs.astype(int), xs.astype(int)].all())
+
+
+def _descend(dist: np.ndarray, r: int, c: int, limit: int) -> list[tuple[int, int]]:
+    path = [(r, c)]
+    rows, cols = dist.shape
+    for _ in range(limit):
+        best = (dist[r, c], r, c)
+        for dr in (-1, 0, 1):
+            for dc in (-1, 0, 1):
+                rr, cc = r + dr, c + dc
+                if 0 <= rr < rows and 0 <= cc < cols and dist[rr, cc] < best[0]:
+                    best = (dist[rr, cc], rr, cc)
+        if best[1:] == (r, c):
+            break
+        r, c = best[1], best[2]
+        path.append((r, c))
+    return path
+
+
+def waypoints(ok: np.ndarray, dist: np.ndarray, x: float, z: float) -> list[tuple[float, float]]:
+    """The descending grid path from (x, z) to the goal, string-pulled to visible waypoints."""
+    r, c = int(z // CELL_M), int(x // CELL_M)
+    path = _descend(dist, r, c, ok.size)
+    pts = [((pc + 0.5) * CELL_M, (pr + 0.5) * CELL_M) for pr, pc in path]
+    out: list[tuple[float, float]] = []
+    cur = (x, z)
+    i = 0
+    while i < len(pts) - 1:
+        j = len(pts) - 1
+        while j > i + 1 and not _line_clear(ok, cur[0], cur[1], pts[j][0], pts[j][1]):
+            j -= 1
+        cur = pts[j]
+        out.append(cur)
+        i = j
+    return out or [pts[-1]]
+
+
+def follow(plan: FloorPlan, ok: np.ndarray, dist: np.ndarray, start: Pose, goal_xz: tuple[float, float],
+           units: Units = Units()) -> tuple[list[int], list[Pose]] | None:
+    """Actions and poses (one per frame) from ``start`` to the goal; ``None`` if the agent gets stuck.
+
+    The agent aims at each waypoint (to within half a turn), walks, and re-aims only when its
+    lateral miss at the waypoint would exceed ``REAIM_M``; it moves on within ``REACHED_M`` of a
+    waypoint and stops within ``STOP_RADIUS_M`` of the goal.
+    """
+    x, z, yaw = start.x, start.z, start.yaw
+    turn = math.radians(units.turn_deg)
+    actions: list[int] = []
+    poses = [Pose(x, 0.0, z, yaw)]
+    wps = waypoints(ok, dist, x, z)
+    wps[-1] = goal_xz
+    k = 0
+    aiming = True
+    for _ in range(MAX_STEPS):
+        tx, tz = wps[k]
+        d = math.hypot(tx - x, tz - z)
+        last = k == len(wps) - 1
+        if last and d < STOP_RADIUS_M:
+            actions.append(int(Action.STOP))
+            poses.append(poses[-1])
+            return actions, poses
+        if not last and d < REACHED_M:
+            k += 1
+            aiming = True
+            continue
+        diff = wrap_angle(math.atan2(-(tx - x), -(tz - z)) - yaw)
+        off = abs(diff) > turn / 2 + 1e-9
+        drifting = abs(diff) > turn / 2 + REAIM_HYSTERESIS and d * math.sin(min(abs(diff), math.pi / 2)) > REAIM_M
+        if off and (aiming or drifting or abs(diff) > math.pi / 2):
+            a = Action.TURN_LEFT if diff > 0 else Action.TURN_RIGHT
+            yaw = wrap_angle(yaw + (turn if a == Action.TURN_LEFT else -turn))
+        else:
+            aiming = False
+            a = Action.FORWARD
+            nx, nz = x - units.forward_m * math.sin(yaw), z - units.forward_m * math.cos(yaw)
+            rr, cc = int(nz // CELL_M), int(nx // CELL_M)
+            if plan.grid[rr, cc] != 0:
+                return None
+            x, z = nx, nz
+        actions.append(int(a))
+        poses.append(Pose(x, 0.0, z, yaw))
+    return None

@@ -1,0 +1,52 @@
+"""Shared fixtures: small synthetic datasets built in tmp dirs, and the shared real data."""
+
+from __future__ import annotations
+
+import gzip
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("NAVIDA_NO_PROGRESS", "1")
+os.environ.setdefault("HF_DATASETS_OFFLINE", "1")
+
+from navida_data.chunking import run_chunk  # noqa: E402
+from navida_data.hpac import HPACConfig  # noqa: E402
+from navida_data.ingest import IngestConfig, run_ingest  # noqa: E402
+from navida_data.samples.ids import IDSConfig, run_build_ids  # noqa: E402
+from navida_data.samples.vln import VLNConfig, run_build_vln  # noqa: E402
+from navida_data.sources.synthetic import SyntheticConfig, SyntheticSource  # noqa: E402
+
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+R2R_VAL_SEEN = SHARED / "data" / "r2r-ce" / "val_seen"
+
+
+def build_synthetic(root: Path, episodes: int = 6, seed: int = 0, shard_episodes: int = 3, workers: int = 1,
+                    embed: bool = False) -> Path:
+    run_ingest(SyntheticSource(SyntheticConfig(episodes=episodes, seed=seed, episodes_per_scene=3)), root,
+               IngestConfig(workers=workers, max_episodes=shard_episodes))
+    run_chunk(root, HPACConfig(seed=seed), workers)
+    run_build_ids(root, IDSConfig(embed_images=embed), workers)
+    run_build_vln(root, VLNConfig(embed_images=embed), workers)
+    return root
+
+
+@pytest.fixture(autouse=True)
+def _hf_cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("HF_DATASETS_CACHE", str(tmp_path_factory.getbasetemp() / "hf-cache"))
+
+
+@pytest.fixture(scope="session")
+def synth_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A complete 6-episode synthetic dataset (2 shards). Tests must not modify it."""
+    return build_synthetic(tmp_path_factory.mktemp("synth") / "d")
+
+
+@pytest.fixture(scope="session")
+def r2r_gt() -> dict[str, dict]:
+    if not R2R_VAL_SEEN.exists():
+        pytest.skip("shared R2R-CE data not present")
+    with gzip.open(R2R_VAL_SEEN / "val_seen_gt.json.gz") as f:
+        return json.load(f)

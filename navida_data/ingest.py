@@ -23,7 +23,8 @@ from navida_data.engine import default_workers, ordered_map, tracked
 from navida_data.errors import ConfigError, DatasetError, InputError, NavidaError, TooManyRejects
 from navida_data.manifest import load_manifest, save_manifest
 from navida_data.schemas import to_table
-from navida_data.shards import (FileRecord, ShardWriter, WriterConfig, remove_shard_files, write_bytes_atomic,
+from navida_data.shards import (FileRecord, ShardWriter, WriterConfig, remove_shard_files, remove_stale_tmp,
+                                write_bytes_atomic,
                                 write_json_atomic)
 from navida_data.sources.base import Episode, Source
 
@@ -162,6 +163,7 @@ def run_ingest(source: Source, root: Path, cfg: IngestConfig, overwrite: bool = 
     if old and old.get("key") != key:
         raise DatasetError(f"{root} already holds a dataset ingested from another input or config; "
                            f"pass --overwrite to replace it, or choose another --out")
+    remove_stale_tmp(root, layout.STAGE_TABLES["ingest"])
     done = _resume_records(root, key)
     # anything after the resumable prefix is stale
     for stale in sorted((root / layout.PROGRESS_DIR / "ingest").glob("shard-*.json"))[len(done):]:

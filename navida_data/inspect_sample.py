@@ -78,17 +78,18 @@ def contact_sheet(root: Path, sample_id: str, out: Path) -> dict[str, Any]:
         labels = [f"history {i} (step {s})" for i, s in enumerate(steps[:-1])] + [f"current (step {steps[-1]})"]
     cols = min(len(images), 5 if task == "vln" else 2)
     nrows = (len(images) + cols - 1) // cols
-    fig = plt.figure(figsize=(3.2 * cols, 2.6 * nrows + 2.6))
-    text_h = 2.6 / (2.6 * nrows + 2.6)
+    fig = plt.figure(figsize=(3.2 * cols, 2.6 * nrows + 2.2))
+    grid = fig.add_gridspec(nrows + 1, cols, height_ratios=[2.6] * nrows + [2.2])
     for i, (img, lab) in enumerate(zip(images, labels)):
-        ax = fig.add_axes((i % cols / cols + 0.005, 1 - text_h - (i // cols + 1) * (1 - text_h) / nrows + 0.02,
-                           1 / cols - 0.01, (1 - text_h) / nrows - 0.05))
+        ax = fig.add_subplot(grid[i // cols, i % cols])
         ax.imshow(img)
         ax.set_title(lab, fontsize=9)
         ax.axis("off")
-    body = textwrap.fill(row["prompt"], 150)
-    fig.text(0.01, text_h - 0.02, f"{row['sample_id']}  [{task.upper()}]\n\n{body}\n\nTARGET: {row['target_text']}",
-             fontsize=8, va="top", family="monospace")
+    text = fig.add_subplot(grid[nrows, :])
+    text.axis("off")
+    body = textwrap.fill(row["prompt"], 24 * cols)
+    text.text(0.0, 1.0, f"{row['sample_id']}  [{task.upper()}]\n\n{body}\n\nTARGET: {row['target_text']}",
+              fontsize=8, va="top", family="monospace", transform=text.transAxes)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=100)
     plt.close(fig)

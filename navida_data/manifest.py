@@ -58,24 +58,53 @@ def shard_ids(m: dict[str, Any]) -> list[int]:
     return list(range(int(m["stages"]["ingest"]["num_shards"])))
 
 
-def card_text(m: dict[str, Any]) -> str:
+CARD_CONFIGS = (("ids", "ids"), ("vln", "vln"), ("trajectories", "ingest"), ("chunks", "chunk"))
+
+
+def _schema_name(m: dict[str, Any], table: str) -> str:
+    embed = m["stages"].get(table, {}).get("config", {}).get("embed_images", False)
+    return f"{table}_embedded" if table in ("ids", "vln") and embed else table
+
+
+def card_metadata(m: dict[str, Any]) -> dict[str, Any]:
+    """The card's YAML: one ``datasets`` config per table, with features and sizes.
+
+    ``datasets`` keys its cache of a local directory on the card, so the sizes written here
+    also make a rebuilt dataset load afresh instead of from a stale cache.
+    """
+    import datasets
+
+    from navida_data.schemas import get_schema
+
     stages = m.get("stages", {})
-    configs = []
-    for name, stage in (("ids", "ids"), ("vln", "vln"), ("trajectories", "ingest"), ("chunks", "chunk")):
-        if stages.get(stage, {}).get("complete"):
-            configs.append(f"- config_name: {name}\n  data_files:\n  - split: train\n"
-                           f"    path: \"{name}/*.parquet\"")
+    configs, infos = [], []
+    for table, stage in CARD_CONFIGS:
+        st = stages.get(stage, {})
+        if not st.get("complete"):
+            continue
+        files = st["files"][table]
+        configs.append({"config_name": table, "data_files": [{"split": "train", "path": f"{table}/*.parquet"}]})
+        size = sum(f["bytes"] for f in files)
+        rows = sum(f["rows"] for f in files)
+        info = datasets.DatasetInfo(
+            features=datasets.Features.from_arrow_schema(get_schema(_schema_name(m, table))),
+            splits=datasets.SplitDict({"train": datasets.SplitInfo("train", num_bytes=size, num_examples=rows)}),
+            download_size=size, dataset_size=size, config_name=table)
+        infos.append({"config_name": table, **info._to_yaml_dict()})
+    return {"configs": configs, "dataset_info": infos,
+            "tags": ["navida", "vision-language-navigation", "inverse-dynamics"]}
+
+
+def card_text(m: dict[str, Any]) -> str:
+    import yaml
+
+    stages = m.get("stages", {})
     counts = stages.get("ingest", {}).get("counts", {})
     rows = {t: sum(f["rows"] for f in stages.get(s, {}).get("files", {}).get(t, []))
             for s in layout.STAGES for t in layout.STAGE_TABLES[s]}
     body = [
         "---",
-        "configs:",
-        *configs,
-        "tags:",
-        "- navida",
-        "- vision-language-navigation",
-        "- inverse-dynamics",
+        yaml.safe_dump(card_metadata(m), sort_keys=False, allow_unicode=True).rstrip(),
         "---",
         "",
         "# NaVIDA training data",

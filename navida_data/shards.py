@@ -196,6 +196,16 @@ def remove_shard_files(root: Path, table: str, shard: int) -> None:
             p.unlink()
 
 
+def remove_stale_tmp(root: Path, tables: tuple[str, ...]) -> int:
+    """Delete temporary files an interrupted run left behind in ``tables``; returns how many."""
+    n = 0
+    for t in tables:
+        for p in (root / t).glob("*.tmp-*") if (root / t).exists() else ():
+            p.unlink()
+            n += 1
+    return n
+
+
 def shard_files(root: Path, table: str, shard: int) -> list[Path]:
     return sorted((root / table).glob(f"shard-{shard:05d}-[0-9][0-9][0-9].parquet"))
 

@@ -19,7 +19,7 @@ from typing import Any
 from navida_data import layout
 from navida_data.engine import default_workers, ordered_map, tracked
 from navida_data.manifest import load_manifest, require_stage, save_manifest, shard_ids
-from navida_data.shards import FileRecord, write_json_atomic
+from navida_data.shards import FileRecord, remove_stale_tmp, write_json_atomic
 
 ShardFn = Callable[[Path, int, Any], tuple[dict[str, list[FileRecord]], dict[str, int]]]
 UPSTREAM = {"chunk": ("ingest",), "ids": ("ingest", "chunk"), "vln": ("ingest", "chunk")}
@@ -84,6 +84,7 @@ def run_stage(root: Path, stage: str, params: Any, fn: ShardFn, workers: int = 0
         for s in (stage, *layout.DOWNSTREAM[stage]):
             m["stages"].pop(s, None)
         save_manifest(root, m)
+    remove_stale_tmp(root, layout.STAGE_TABLES[stage])
     shards = shard_ids(m)
     records: dict[int, dict[str, Any]] = {}
     todo = []

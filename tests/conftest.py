@@ -5,12 +5,16 @@ from __future__ import annotations
 import gzip
 import json
 import os
+import tempfile
 from pathlib import Path
 
 import pytest
 
 os.environ.setdefault("NAVIDA_NO_PROGRESS", "1")
 os.environ.setdefault("HF_DATASETS_OFFLINE", "1")
+# datasets reads its cache location at import: keep the suite out of ~/.cache
+os.environ["HF_HOME"] = tempfile.mkdtemp(prefix="navida-test-hf-")
+os.environ["HF_DATASETS_CACHE"] = os.path.join(os.environ["HF_HOME"], "datasets")
 
 from navida_data.chunking import run_chunk  # noqa: E402
 from navida_data.hpac import HPACConfig  # noqa: E402
@@ -31,11 +35,6 @@ def build_synthetic(root: Path, episodes: int = 6, seed: int = 0, shard_episodes
     run_build_ids(root, IDSConfig(embed_images=embed), workers)
     run_build_vln(root, VLNConfig(embed_images=embed), workers)
     return root
-
-
-@pytest.fixture(autouse=True)
-def _hf_cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("HF_DATASETS_CACHE", str(tmp_path_factory.getbasetemp() / "hf-cache"))
 
 
 @pytest.fixture(scope="session")

@@ -1,0 +1,3 @@
+from navida_data.cli.main import main
+
+main()

@@ -1,0 +1,86 @@
+import json
+import subprocess
+import sys
+
+import datasets
+from PIL import Image
+from typer.testing import CliRunner
+
+from navida_data.cli.main import app
+from tests.test_ingest import tree
+
+runner = CliRunner()
+
+
+def ok(*args):
+    res = runner.invoke(app, [str(a) for a in args], catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    return res.output
+
+
+def test_end_to_end_and_load_with_datasets(tmp_path):
+    d = tmp_path / "d"
+    ok("ingest", "synthetic", "--episodes", 4, "--seed", 3, "--out", d, "--workers", 1)
+    ok("chunk", d, "--p", 0.7, "--n", 3, "--seed", 3, "--workers", 1)
+    ok("build-ids", d, "--embed-images", "--workers", 1)
+    ok("build-vln", d, "--history", 8, "--workers", 1)
+    assert "ok" in ok("validate", d)
+    s = json.loads(ok("stats", d, "--json", "--plot", tmp_path / "s.png"))
+    assert sum(s["episodes"].values()) == 4 and (tmp_path / "s.png").exists()
+    assert "atomic actions per chunk" in ok("stats", d)
+    ok("inspect", d, "--sample", "synth-s3-000001:ids:000", "--out", tmp_path / "i.png")
+    ids = datasets.load_dataset(str(d), "ids", split="train")
+    vln = datasets.load_dataset(str(d), "vln", split="train")
+    assert len(ids) == s["samples"]["ids"] and len(vln) == s["samples"]["vln"]
+    assert isinstance(ids[0]["images"][0], Image.Image) and ids[0]["images"][0].size == (320, 240)
+    assert vln[0]["frames"][-1]["step"] == vln[0]["start_step"]
+    assert ids[0]["target_text"].split(", ")[0].split()[0] in ("forward", "turn", "stop")
+
+
+def _build(tmp_path, name, seed):
+    p = tmp_path / f"{name}.toml"
+    p.write_text(f'[ingest]\nsource = "synthetic"\nepisodes = 5\nseed = {seed}\nepisodes_per_scene = 5\n'
+                 f'[ingest.shards]\nmax_episodes = 2\n[chunk]\nseed = {seed}\n[ids]\n[vln]\nhistory = 8\n'
+                 f'[engine]\nworkers = 2\n')
+    out = tmp_path / name
+    ok("build", p, "--out", out)
+    return out
+
+
+def test_builds_are_byte_identical_and_seeds_matter(tmp_path):
+    a, b = _build(tmp_path, "a", 1), _build(tmp_path, "b", 1)
+    ta = tree(a)
+    assert ta == tree(b)
+    assert sum(k.startswith("ids/") for k in ta) == 3
+    c = _build(tmp_path, "c", 2)
+    chunks = {k: v for k, v in tree(c).items() if k.startswith("chunks/")}
+    assert chunks != {k: v for k, v in ta.items() if k.startswith("chunks/")}
+
+
+def test_errors_are_one_line_and_exit_1(tmp_path):
+    res = subprocess.run([sys.executable, "-m", "navida_data", "chunk", str(tmp_path / "nothing")],
+                         capture_output=True, text=True)
+    assert res.returncode == 1
+    assert res.stderr.strip().count("\n") == 0 and "Traceback" not in res.stderr
+    assert "no manifest.json" in res.stderr and str(tmp_path / "nothing") in res.stderr
+    res = subprocess.run([sys.executable, "-m", "navida_data", "chunk", str(tmp_path / "nothing")],
+                         capture_output=True, text=True, env={**__import__("os").environ, "NAVIDA_DEBUG": "1"})
+    assert res.returncode == 1 and "Traceback" in res.stderr
+
+
+def test_version():
+    assert "navida-data" in ok("--version")
+
+
+def test_rebuilt_directory_does_not_load_a_stale_cache(tmp_path):
+    d = tmp_path / "d"
+    lens = []
+    for seed in (1, 2):
+        ok("ingest", "synthetic", "--episodes", 3, "--seed", seed, "--out", d, "--workers", 1, "--overwrite")
+        ok("chunk", d, "--seed", seed, "--workers", 1)
+        out = ok("build-ids", d, "--workers", 1)
+        n = int(next(line for line in out.splitlines() if "samples" in line).split("│")[2].strip().replace(",", ""))
+        ids = datasets.load_dataset(str(d), "ids", split="train")
+        assert len(ids) == n
+        lens.append(ids[0]["episode_id"])
+    assert lens == ["synth-s1-000000", "synth-s2-000000"]

@@ -1,0 +1,31 @@
+import pytest
+
+from navida_data.errors import ConfigError
+from navida_data.pipeline import load_pipeline
+from navida_data.sources.synthetic import SyntheticSource
+
+
+
+
+def test_default_pipeline_loads():
+    from pathlib import Path
+
+    pl = load_pipeline(Path(__file__).resolve().parents[1] / "pipelines" / "synthetic.toml")
+    assert isinstance(pl.source, SyntheticSource) and pl.source.cfg.episodes >= 200
+    assert pl.chunk.p == 0.7 and pl.chunk.n == 3 and pl.vln is not None and pl.vln.history == 8
+    assert pl.ingest.max_episodes == 60
+
+
+def test_unknown_keys_and_sources_are_named(tmp_path):
+    p = tmp_path / "p.toml"
+    p.write_text('[ingest]\nsource = "synthetic"\nepisodes = 3\n[chunk]\np = 0.7\nq = 1\n')
+    with pytest.raises(ConfigError, match=r"\[chunk\]: unknown keys \['q'\]"):
+        load_pipeline(p)
+    p.write_text('[ingest]\nsource = "lidar"\n[chunk]\n')
+    with pytest.raises(ConfigError, match="unknown source 'lidar'"):
+        load_pipeline(p)
+    p.write_text("[ingest\n")
+    with pytest.raises(ConfigError, match="invalid TOML"):
+        load_pipeline(p)
+    with pytest.raises(ConfigError, match="no such pipeline"):
+        load_pipeline(tmp_path / "missing.toml")

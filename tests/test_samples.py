@@ -1,0 +1,90 @@
+import pyarrow.parquet as pq
+import pytest
+
+from navida_data.errors import ConfigError, DatasetError
+from navida_data.ingest import IngestConfig, run_ingest
+from navida_data.samples.ids import IDSConfig, ids_samples, run_build_ids
+from navida_data.samples.prompts import IDS_PROMPT, SYSTEM_PROMPT
+from navida_data.samples.vln import VLNConfig, history_steps, vln_samples
+from navida_data.shards import shard_files
+from navida_data.sources.base import Episode, Source
+
+ROW = {"episode_id": "e", "source": "t", "split": "train", "forward_m": 0.25, "turn_deg": 15.0,
+       "instructions": [{"text": "go to the red cabinet", "language": "en", "instruction_id": "0"},
+                        {"text": "walk ahead", "language": "en", "instruction_id": "1"}]}
+CHUNKS = [{"start_step": 0, "num_atomic": 5, "sub_actions": [{"action": 1, "count": 3}, {"action": 2, "count": 2}]},
+          {"start_step": 5, "num_atomic": 1, "sub_actions": [{"action": 0, "count": 1}]}]
+
+
+def test_history_sampling_keeps_both_ends_with_pythons_round():
+    assert history_steps(0) == [0]
+    assert history_steps(1) == [0]
+    assert history_steps(8) == list(range(8))
+    assert history_steps(9) == [0, 1, 2, 3, 5, 6, 7, 8]  # round(i * 8 / 7): 4.571 -> 5, 3.43 -> 3
+    assert history_steps(30) == [round(i * 29 / 7) for i in range(8)]
+    assert history_steps(12) == [0, 2, 3, 5, 6, 8, 9, 11]
+    assert history_steps(16, 4) == [0, 5, 10, 15]
+    with pytest.raises(ConfigError):
+        VLNConfig(history=1)
+
+
+def test_ids_triplets_drop_only_stop_chunks():
+    s = ids_samples(ROW, CHUNKS, IDSConfig())
+    assert len(s) == 1
+    assert s[0]["target_text"] == "forward 75 cm, turn left 30 degree"
+    assert s[0]["target"] == [{"action": 1, "count": 3}, {"action": 2, "count": 2}]
+    assert (s[0]["start_step"], s[0]["goal_step"]) == (0, 5)
+    assert s[0]["frames"] == [{"episode_id": "e", "step": 0}, {"episode_id": "e", "step": 5}]
+    assert s[0]["prompt"] == IDS_PROMPT and s[0]["system_prompt"] == SYSTEM_PROMPT
+    # a chunk that ends in stop but is not only stop stays
+    ending = [{"start_step": 0, "num_atomic": 2, "sub_actions": [{"action": 1, "count": 1}, {"action": 0, "count": 1}]}]
+    assert ids_samples(ROW, ending, IDSConfig())[0]["target_text"] == "forward 25 cm, stop"
+
+
+def test_vln_one_sample_per_chunk_and_instruction():
+    s = vln_samples(ROW, CHUNKS, VLNConfig())
+    assert len(s) == 4
+    assert s[0]["prompt"].startswith("Imagine you are a robot") and "'go to the red cabinet'" in s[0]["prompt"]
+    assert s[1]["target_text"] == "stop" and s[1]["history_steps"] == [0, 1, 2, 3, 4]
+    assert [f["step"] for f in s[1]["frames"]] == [0, 1, 2, 3, 4, 5]
+    assert s[0]["history_steps"] == [0] and [f["step"] for f in s[0]["frames"]] == [0, 0]
+
+
+def test_samples_match_chunks_in_built_dataset(synth_dataset):
+    ids = pq.read_table(shard_files(synth_dataset, "ids", 0)[0]).to_pylist()
+    chunks = {(r["episode_id"], r["task"]): r["chunks"]
+              for r in pq.read_table(shard_files(synth_dataset, "chunks", 0)[0]).to_pylist()}
+    for s in ids:
+        c = chunks[(s["episode_id"], "ids")][s["chunk_index"]]
+        assert s["target"] == c["sub_actions"] and s["goal_step"] == c["start_step"] + c["num_atomic"]
+
+
+class _NoFrames:
+    name = "noframes"
+
+    def config(self):
+        return {"source": self.name}
+
+    def fingerprints(self):
+        return {}
+
+    def count(self):
+        return 2
+
+    def iter_tasks(self):
+        return iter(range(2))
+
+    def load(self, i):
+        return Episode({**ROW, "episode_id": f"e{i}", "scene_id": "s", "trajectory_id": None, "actions": [1, 1, 0],
+                        "poses": None, "timestamps_ns": None, "num_frames": 0, "info": None})
+
+
+def test_build_ids_without_frames_says_so(tmp_path):
+    from navida_data.chunking import run_chunk
+    from navida_data.hpac import HPACConfig
+
+    src: Source = _NoFrames()
+    run_ingest(src, tmp_path / "d", IngestConfig(workers=1))
+    run_chunk(tmp_path / "d", HPACConfig(), workers=1)
+    with pytest.raises(DatasetError, match="has no frames, and ids samples need images"):
+        run_build_ids(tmp_path / "d", IDSConfig(), workers=1)

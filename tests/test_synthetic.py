@@ -1,0 +1,51 @@
+import json
+import math
+
+import pytest
+
+from navida_data.actions import Action, Pose, Units, rollout
+from navida_data.errors import ConfigError
+from navida_data.sources.synthetic import SyntheticConfig, SyntheticSource
+
+
+@pytest.fixture(scope="module")
+def episodes():
+    src = SyntheticSource(SyntheticConfig(episodes=6, seed=4, episodes_per_scene=3))
+    return [src.load(i) for i in range(6)]
+
+
+def test_episodes_follow_vlnce_kinematics(episodes):
+    for ep in episodes:
+        r = ep.row
+        acts = r["actions"]
+        assert acts[-1] == Action.STOP and Action.STOP not in acts[:-1]
+        assert r["num_frames"] == len(acts) + 1 == len(ep.frames) == len(r["poses"])
+        p0 = r["poses"][0]
+        replay = rollout(Pose(p0["x"], p0["y"], p0["z"], p0["yaw"]), acts, Units(0.25, 15))
+        for got, want in zip(r["poses"], replay):
+            assert got["x"] == pytest.approx(want.x) and got["z"] == pytest.approx(want.z)
+            assert math.cos(got["yaw"] - want.yaw) == pytest.approx(1.0)
+        # the agent stops at the goal
+        goal = json.loads(r["info"])["goal"]
+        assert math.hypot(r["poses"][-1]["x"] - goal[0], r["poses"][-1]["z"] - goal[2]) < 0.25
+        assert [f.step for f in ep.frames] == list(range(len(ep.frames)))
+
+
+def test_instructions_name_the_path(episodes):
+    texts = [ep.row["instructions"][0]["text"] for ep in episodes]
+    assert all(t.endswith(".") and len(t.split()) >= 5 for t in texts)
+    assert any(w in t for t in texts for w in ("left", "right", "around"))
+    assert any("the " in t and ("room" in t or "hallway" in t) for t in texts)
+
+
+def test_deterministic_per_seed():
+    a = SyntheticSource(SyntheticConfig(episodes=2, seed=9)).load(1)
+    b = SyntheticSource(SyntheticConfig(episodes=2, seed=9)).load(1)
+    c = SyntheticSource(SyntheticConfig(episodes=2, seed=10)).load(1)
+    assert a.row == b.row and [f.image for f in a.frames] == [f.image for f in b.frames]
+    assert a.row["actions"] != c.row["actions"] or a.frames[0].image != c.frames[0].image
+
+
+def test_config_validation():
+    with pytest.raises(ConfigError):
+        SyntheticConfig(episodes=0)

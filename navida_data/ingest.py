@@ -26,7 +26,13 @@ from navida_data.schemas import to_table
 from navida_data.shards import (FileRecord, ShardWriter, WriterConfig, remove_shard_files, remove_stale_tmp,
                                 write_bytes_atomic,
                                 write_json_atomic)
-from navida_data.sources.base import Episode, Source
+from navida_data.sources.base import Episode, Loaded, Source
+
+
+NOT_COUNTED_AS_REJECTS = frozenset({"filtered_language"})
+"""Reject kinds that are selections asked for (e.g. --languages), not bad input: they are listed
+in rejects.jsonl so every input episode is accounted for, but not held against
+--max-reject-fraction."""
 
 
 @dataclass(frozen=True)
@@ -69,12 +75,15 @@ def _key(source: Source, cfg: IngestConfig) -> str:
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def _load(args: tuple[Source, Any]) -> Episode | InputError:
+def _load(args: tuple[Source, Any]) -> Loaded:
     source, task = args
     try:
-        return source.load(task)
+        res = source.load(task)
     except InputError as e:
-        return e
+        return Loaded(None, [e], 1)
+    if isinstance(res, Episode):
+        return Loaded(res, [], len(res.row["source_episode_ids"]))
+    return res
 
 
 class _ShardState:
@@ -87,6 +96,8 @@ class _ShardState:
             max_rows=2**62, max_bytes=2**62, row_group_bytes=wcfg.row_group_bytes))
         self.rows: list[dict[str, Any]] = []
         self.rejects: list[dict[str, Any]] = []
+        self.entries = 0
+        self.input_entries = 0
         self.frame_rows = 0
         self.frame_bytes = 0
 
@@ -110,6 +121,7 @@ class _ShardState:
             w.write(to_table(self.rows, "trajectories"))
         record = {"key": key, "shard": self.shard, "input_start": self.input_start, "input_end": self.input_end,
                   "episodes": [r["episode_id"] for r in self.rows], "frames_rows": self.frame_rows,
+                  "entries": self.entries, "input_entries": self.input_entries,
                   "rejects": self.rejects, "frameless": sum(1 for r in self.rows if r["num_frames"] == 0),
                   "files": {"trajectories": [f.to_dict() for f in w.records],
                             "frames": [f.to_dict() for f in frames]}}
@@ -178,19 +190,23 @@ def run_ingest(source: Source, root: Path, cfg: IngestConfig, overwrite: bool = 
     n_input = start
     try:
         for res in tracked(results, f"ingest {source.name}", None if total is None else total - start):
-            if isinstance(res, Episode) and res.episode_id in seen:
-                res = InputError(res.origin or source.name,
-                                 f"duplicate episode id {res.episode_id!r}", res.episode_id, kind="duplicate")
-            if isinstance(res, InputError):
-                if cfg.strict:
-                    raise res
-                state.rejects.append({"input_index": n_input, **res.to_record()})
-            else:
+            ep = res.episode
+            rejects = list(res.rejects)
+            if ep is not None and ep.episode_id in seen:
+                rejects.append(InputError(ep.origin or source.name, f"duplicate episode id {ep.episode_id!r}",
+                                          ep.episode_id, kind="duplicate"))
+                ep = None
+            if rejects and cfg.strict:
+                raise rejects[0]
+            if ep is not None:
                 if state.full(cfg) and state.rows:
                     records.append(state.close(key))
                     state = _ShardState(root, len(records), n_input, cfg.writer)
-                seen.add(res.episode_id)
-                state.add(res)
+                seen.add(ep.episode_id)
+                state.add(ep)
+                state.entries += res.entries - len(rejects)
+            state.rejects.extend({"input_index": n_input, **e.to_record()} for e in rejects)
+            state.input_entries += res.entries if ep is not None else max(res.entries, len(rejects))
             n_input += 1
             state.input_end = n_input
     except BaseException:
@@ -207,8 +223,9 @@ def _finish(root: Path, source: Source, cfg: IngestConfig, key: str, records: li
             m: dict[str, Any], resumed: int) -> IngestResult:
     rejects = [r for rec in records for r in rec["rejects"]]
     write_bytes_atomic(root / layout.REJECTS, "".join(json.dumps(r, sort_keys=True) + "\n" for r in rejects).encode())
-    ingested = sum(len(r["episodes"]) for r in records)
-    n_input = records[-1]["input_end"] if records else 0
+    ingested = sum(r["entries"] for r in records)
+    n_input = sum(r["input_entries"] for r in records)
+    counted = [r for r in rejects if r["kind"] not in NOT_COUNTED_AS_REJECTS]
     reasons: dict[str, int] = {}
     for r in rejects:
         reasons[r["kind"]] = reasons.get(r["kind"], 0) + 1
@@ -217,14 +234,17 @@ def _finish(root: Path, source: Source, cfg: IngestConfig, key: str, records: li
                           sum(r.get("frameless", 0) for r in records))
     if n_input != ingested + len(rejects):  # pragma: no cover - an internal invariant
         raise NavidaError(f"ingest counts do not add up: {n_input} != {ingested} + {len(rejects)}")
-    exceeded = n_input > 0 and len(rejects) / n_input > cfg.max_reject_fraction
+    frames_expected = bool(result.frames) or "missing_frames" in reasons
+    exceeded = n_input > 0 and len(counted) / n_input > cfg.max_reject_fraction
     m["stages"] = {"ingest": {
         "complete": not exceeded, "key": key, "source": source.config(), "inputs": source.fingerprints(),
         "config": {"max_episodes": cfg.max_episodes, "writer": asdict(cfg.writer),
                    "max_reject_fraction": cfg.max_reject_fraction, "strict": cfg.strict},
         "num_shards": len(records),
         "counts": {"input_episodes": n_input, "ingested": ingested, "rejected": len(rejects),
-                   "frames": result.frames, "episodes_without_frames": result.frameless,
+                   "trajectories": sum(len(r["episodes"]) for r in records),
+                   "annotated_with_frames": n_input - reasons.get("missing_frames", 0) if frames_expected else 0,
+                   "frames": result.frames, "trajectories_without_frames": result.frameless,
                    "rejects_by_kind": dict(sorted(reasons.items()))},
         "files": {t: [f for rec in records for f in rec["files"][t]] for t in layout.STAGE_TABLES["ingest"]},
     }}
@@ -234,7 +254,7 @@ def _finish(root: Path, source: Source, cfg: IngestConfig, key: str, records: li
         shutil.rmtree(root / layout.PROGRESS_DIR / stage, ignore_errors=True)
     save_manifest(root, m)
     if exceeded:
-        raise TooManyRejects(len(rejects), n_input, cfg.max_reject_fraction, str(root / layout.REJECTS))
+        raise TooManyRejects(len(counted), n_input, cfg.max_reject_fraction, str(root / layout.REJECTS))
     return result
 
 

@@ -1,6 +1,7 @@
 """Replay an episode's actions from its start pose and compare with ground-truth locations.
 
-VLN-CE gt ``locations`` hold the position at the start and after each FORWARD step. A replay at
+VLN-CE gt ``locations`` hold the position at the start and after each FORWARD step; they are
+compared on the floor plane. A replay at
 the wrong turn unit (30 deg data at 15 deg or the reverse) drifts by metres; when the other unit
 fits, the report names it.
 """
@@ -17,16 +18,20 @@ ALTERNATIVE_TURN_DEG = (15.0, 30.0)
 
 
 def deviations(start: Pose, actions: list[int], gt: np.ndarray, units: Units) -> np.ndarray:
-    """Euclidean distance between replayed and gt positions after each forward step (metres)."""
+    """Distance on the floor (x, z) between replayed and gt positions after each forward step (metres).
+
+    The height is left out: gt locations follow the navmesh up and down stairs, which the
+    discrete actions do not encode.
+    """
     pos = forward_positions(start, actions, units)
     n = min(len(pos), len(gt))
-    d = np.linalg.norm(pos[:n] - gt[:n], axis=1)
+    d = np.linalg.norm(pos[:n][:, [0, 2]] - gt[:n][:, [0, 2]], axis=1)
     if len(pos) != len(gt):
         d = np.append(d, np.inf)
     return d
 
 
-def replay_episode(row: dict[str, Any], info: dict[str, Any], tolerance_m: float = 0.1) -> dict[str, Any]:
+def replay_episode(row: dict[str, Any], info: dict[str, Any], tolerance_m: float = 0.5) -> dict[str, Any]:
     """Replay one trajectory row; returns max/mean deviation, ok, and a message when not ok."""
     p0 = row["poses"][0]
     start = Pose(p0["x"], p0["y"], p0["z"], p0["yaw"])

@@ -39,6 +39,8 @@ TRAJECTORIES = pa.schema([
     _f("split", pa.string(), doc="split as named by the source"),
     _f("scene_id", pa.string()),
     _f("trajectory_id", pa.string(), True, "episodes with the same trajectory share frames and actions"),
+    _f("source_episode_ids", pa.list_(pa.string()),
+       doc="the input episodes (annotation records) this row stands for, in input order"),
     _f("instructions", pa.list_(INSTRUCTION), doc="one or more instructions (may be empty for robot logs)"),
     _f("actions", pa.list_(pa.int8()), doc="atomic action ids, 0 STOP 1 FORWARD 2 TURN_LEFT 3 TURN_RIGHT"),
     _f("poses", pa.list_(POSE), True, "one pose per frame (len(actions) + 1), Habitat convention, y up"),

@@ -25,6 +25,9 @@ from navida_data.shards import read_table, sha256_file, shard_files, table_schem
 from navida_data.sources.base import image_header
 
 MAX_LISTED = 20
+REPLAY_TOLERANCE_M = 0.5
+"""Two forward steps. Real R2R-CE val_seen gt deviates from a collision-free replay by up to 0.31 m
+(median 0.01 m); a wrong turn unit drifts by metres."""
 
 
 @dataclass
@@ -93,7 +96,7 @@ def _subs(chunk: dict[str, Any]) -> list[SubAction]:
     return [SubAction(int(s["action"]), int(s["count"])) for s in chunk["sub_actions"]]
 
 
-def validate(root: Path, hashes: bool = True, replay_tolerance_m: float = 0.1) -> Report:
+def validate(root: Path, hashes: bool = True, replay_tolerance_m: float = REPLAY_TOLERANCE_M) -> Report:
     """Validate the dataset at ``root``; never raises on a bad dataset, reports instead."""
     from navida_data.replay import replay_episode
 
@@ -112,7 +115,7 @@ def validate(root: Path, hashes: bool = True, replay_tolerance_m: float = 0.1) -
                 f"input {counts['input_episodes']} != ingested {counts['ingested']} + rejected "
                 f"{counts['rejected']} (rejects.jsonl has {n_rejects} lines)")
     seen: set[str] = set()
-    n_episodes = 0
+    n_episodes = n_entries = 0
     for k in shard_ids(m):
         where = f"shard {k}"
         traj = _read(root, "trajectories", k, rep)
@@ -122,6 +125,7 @@ def validate(root: Path, hashes: bool = True, replay_tolerance_m: float = 0.1) -
         for r in traj:
             eid = r["episode_id"]
             n_episodes += 1
+            n_entries += len(r["source_episode_ids"])
             rep.checked["episodes"] += 1
             if eid in seen:
                 rep.add("episodes", where, eid, "duplicate episode id")
@@ -157,8 +161,12 @@ def validate(root: Path, hashes: bool = True, replay_tolerance_m: float = 0.1) -
                         rows = _read(root, task, k, rep)
                         if rows is not None:
                             _check_samples(task, rows, episodes, by, have, vln_cfg.get("history", 8), rep, where)
-    if n_episodes != counts["ingested"]:
-        rep.add("counts", layout.MANIFEST, None, f"manifest says {counts['ingested']} episodes, shards hold {n_episodes}")
+    want_rows = counts.get("trajectories", counts["ingested"])
+    if n_episodes != want_rows:
+        rep.add("counts", layout.MANIFEST, None, f"manifest says {want_rows} trajectories, shards hold {n_episodes}")
+    if n_entries != counts["ingested"]:
+        rep.add("counts", layout.MANIFEST, None,
+                f"manifest says {counts['ingested']} input episodes ingested, shards hold {n_entries} instructions")
     return rep
 
 

@@ -8,6 +8,8 @@ from typing import Annotated
 import typer
 
 from navida_data.cli.options import MaxEpisodes, MaxRejectFraction, OutDir, Overwrite, Seed, Strict, Workers
+from navida_data.sources.base import DEFAULT_MAX_PIXELS
+from navida_data.sources.frames import FrameCheck
 from navida_data.cli.render import console, kv_table
 from navida_data.ingest import IngestConfig, IngestResult, run_ingest
 from navida_data.sources.base import Source
@@ -16,33 +18,33 @@ app = typer.Typer(help="Turn trajectories into a dataset directory (trajectories
                   no_args_is_help=True)
 
 
-def run_and_report(source: Source, out: Path, cfg: IngestConfig, overwrite: bool) -> IngestResult:
+def run_and_report(source: Source, out: Path, cfg: IngestConfig, overwrite: bool) -> IngestResult | None:
+    """Run the ingest and print its summary tables, also when too many episodes were rejected."""
     from navida_data.errors import TooManyRejects
+    from navida_data.manifest import load_manifest
 
     try:
         res = run_ingest(source, out, cfg, overwrite)
     except TooManyRejects:
-        from navida_data.manifest import load_manifest
-
-        counts = load_manifest(out)["stages"]["ingest"]["counts"]
-        _print(counts, out)
+        _print(load_manifest(out)["stages"]["ingest"], out)
         raise
-    _print({"input_episodes": res.input_episodes, "ingested": res.ingested, "rejected": res.rejected,
-            "frames": res.frames, "episodes_without_frames": res.frameless,
-            "rejects_by_kind": res.reason_counts}, out, res.num_shards, res.resumed_shards)
+    _print(load_manifest(out)["stages"]["ingest"], out, res.resumed_shards)
     return res
 
 
-def _print(counts: dict, out: Path, shards: int | None = None, resumed: int = 0) -> None:  # type: ignore[type-arg]
-    rows = {k: v for k, v in counts.items() if k != "rejects_by_kind"}
-    if shards is not None:
-        rows["shards"] = shards
+def _print(stage: dict, out: Path, resumed: int = 0) -> None:  # type: ignore[type-arg]
+    counts = stage["counts"]
+    order = ("input_episodes", "ingested", "rejected", "trajectories", "frames", "annotated_with_frames",
+             "trajectories_without_frames")
+    rows = {k: counts[k] for k in order if k in counts}
+    rows.update({k: v for k, v in counts.items() if k not in rows and k != "rejects_by_kind"})
+    rows["shards"] = stage["num_shards"]
     if resumed:
         rows["shards resumed"] = resumed
     console.print(kv_table(f"ingest → {out}", rows))
     kinds = counts.get("rejects_by_kind") or {}
     if kinds:
-        console.print(kv_table(f"rejected episodes by reason (details in {out / 'rejects.jsonl'})", kinds))
+        console.print(kv_table(f"rejected input episodes by reason (details in {out / 'rejects.jsonl'})", kinds))
 
 
 @app.command("synthetic", epilog="Example: navida-data ingest synthetic --episodes 200 --seed 0 --out data/synth")
@@ -64,4 +66,68 @@ def synthetic(
     run_and_report(src, out, IngestConfig(workers=workers, max_episodes=shard_episodes), overwrite)
 
 
-__all__ = ["app", "run_and_report", "Strict", "MaxRejectFraction"]
+MaxPixels = Annotated[int, typer.Option("--max-pixels", help="Refuse images whose header declares more pixels.")]
+VerifyImages = Annotated[bool, typer.Option("--verify-images/--no-verify-images",
+                                            help="Fully decode every image to catch truncated files.")]
+
+
+def _ingest_cfg(workers: int, shard_episodes: int, strict: bool, max_reject_fraction: float) -> IngestConfig:
+    return IngestConfig(workers=workers, max_episodes=shard_episodes, strict=strict,
+                        max_reject_fraction=max_reject_fraction)
+
+
+@app.command("navida", epilog="Example: navida-data ingest navida --annotations r2r.jsonl --images images/r2r "
+             "--out data/r2r --dataset-name r2r")
+def navida(
+    annotations: Annotated[Path, typer.Option(help="JSON Lines of {episode_id, video_id, instruction, actions}.")],
+    images: Annotated[Path, typer.Option(help="Directory of <video_id>/frame_<step>.jpg.")],
+    out: OutDir,
+    dataset_name: Annotated[str, typer.Option(help="Name recorded as the source (navida/<name>).")] = "r2r",
+    max_pixels: MaxPixels = DEFAULT_MAX_PIXELS, verify_images: VerifyImages = True,
+    strict: Strict = False, max_reject_fraction: MaxRejectFraction = 0.01,
+    shard_episodes: MaxEpisodes = 10_000, workers: Workers = 0, overwrite: Overwrite = False,
+) -> None:
+    """Ingest NaVIDA's release layout (JSONL annotations + per-video frame folders)."""
+    from navida_data.sources.navida import NavidaConfig, NavidaSource
+
+    src = NavidaSource(NavidaConfig(annotations, images, dataset_name, FrameCheck(max_pixels, verify_images)))
+    run_and_report(src, out, _ingest_cfg(workers, shard_episodes, strict, max_reject_fraction), overwrite)
+
+
+@app.command("streamvln", epilog="Example: navida-data ingest streamvln --annotations annotations.json "
+             "--root data/trajectory_data/R2R --out data/streamvln-r2r")
+def streamvln(
+    annotations: Annotated[Path, typer.Option(help="annotations.json: [{id, video, instructions, actions}].")],
+    root: Annotated[Path, typer.Option(help="Directory holding <video>/rgb/<n>.jpg.")],
+    out: OutDir,
+    max_pixels: MaxPixels = DEFAULT_MAX_PIXELS, verify_images: VerifyImages = True,
+    strict: Strict = False, max_reject_fraction: MaxRejectFraction = 0.01,
+    shard_episodes: MaxEpisodes = 10_000, workers: Workers = 0, overwrite: Overwrite = False,
+) -> None:
+    """Ingest StreamVLN's layout (the -1 placeholder, STOP appended, one sample per instruction)."""
+    from navida_data.sources.streamvln import StreamVLNConfig, StreamVLNSource
+
+    src = StreamVLNSource(StreamVLNConfig(annotations, root, FrameCheck(max_pixels, verify_images)))
+    run_and_report(src, out, _ingest_cfg(workers, shard_episodes, strict, max_reject_fraction), overwrite)
+
+
+@app.command("vlnce", epilog="Example: navida-data ingest vlnce --episodes val_seen.json.gz "
+             "--gt val_seen_gt.json.gz --out data/r2r-val-seen")
+def vlnce(
+    episodes: Annotated[Path, typer.Option(help="SPLIT.json.gz of R2R-CE or RxR-CE.")],
+    gt: Annotated[Path, typer.Option(help="SPLIT_gt.json.gz (actions, forward_steps, locations).")],
+    out: OutDir,
+    frames: Annotated[Path | None, typer.Option(help="Frames: <episode_id>/frame_<k>.jpg or JanusVLN's "
+                                                "<episode_id>/step_<kkkk>_<action>.png.")] = None,
+    languages: Annotated[str, typer.Option(help="RxR languages to keep, comma-separated.")] = "en-US,en-IN",
+    turn_deg: Annotated[float, typer.Option(help="Degrees per TURN action in the gt.")] = 15.0,
+    max_pixels: MaxPixels = DEFAULT_MAX_PIXELS, verify_images: VerifyImages = True,
+    strict: Strict = False, max_reject_fraction: MaxRejectFraction = 0.01,
+    shard_episodes: MaxEpisodes = 10_000, workers: Workers = 0, overwrite: Overwrite = False,
+) -> None:
+    """Ingest VLN-CE episodes and ground truth; poses from the start pose rolled out through the actions."""
+    from navida_data.sources.vlnce import VLNCEConfig, VLNCESource
+
+    langs = tuple(x.strip() for x in languages.split(",") if x.strip())
+    src = VLNCESource(VLNCEConfig(episodes, gt, frames, langs, turn_deg, check=FrameCheck(max_pixels, verify_images)))
+    run_and_report(src, out, _ingest_cfg(workers, shard_episodes, strict, max_reject_fraction), overwrite)

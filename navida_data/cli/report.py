@@ -56,7 +56,7 @@ def stats(dataset: DatasetDir,
 
 def validate(dataset: DatasetDir,
              no_hashes: Annotated[bool, typer.Option("--no-hashes", help="Skip the sha256 check of files.")] = False,
-             tolerance: Annotated[float, typer.Option("--tolerance", help="Replay tolerance in metres.")] = 0.1) -> None:
+             tolerance: Annotated[float, typer.Option("--tolerance", help="Replay tolerance in metres (on the floor).")] = 0.5) -> None:
     """Check schemas, hashes and invariants; replay episodes that carry ground truth."""
     from navida_data.validate import MAX_LISTED, validate as run
 

@@ -1,6 +1,7 @@
 """IDS triplets: (frame t, frame t + k, chunk text), one per chunk, ``stop``-only chunks dropped.
 
-IDS does not depend on language: episodes that share a trajectory give their triplets once.
+IDS does not depend on language: a trajectory row gives its triplets once, however many
+instructions (input episodes) share it.
 """
 
 from __future__ import annotations
@@ -50,14 +51,9 @@ def ids_shard(root: Path, shard: int, cfg: IDSConfig) -> tuple[dict[str, list[Fi
     traj, by_ep = load_inputs(root, shard, "ids")
     lookup = frame_lookup(root, shard) if cfg.embed_images else {}
     schema = "ids_embedded" if cfg.embed_images else "ids"
-    seen_traj: set[str] = set()
     n = dropped = 0
     with ShardWriter(root, "ids", shard, schema_name=schema) as w:
         for row in traj:
-            tid = row["trajectory_id"] or row["episode_id"]
-            if tid in seen_traj:
-                continue
-            seen_traj.add(tid)
             samples = ids_samples(row, by_ep[row["episode_id"]], cfg)
             dropped += len(by_ep[row["episode_id"]]) - len(samples)
             if cfg.embed_images:
@@ -66,7 +62,7 @@ def ids_shard(root: Path, shard: int, cfg: IDSConfig) -> tuple[dict[str, list[Fi
             if samples:
                 w.write(to_table(samples, schema))
             n += len(samples)
-    return {"ids": w.records}, {"samples": n, "dropped_stop_chunks": dropped, "trajectories": len(seen_traj)}
+    return {"ids": w.records}, {"samples": n, "dropped_stop_chunks": dropped, "trajectories": len(traj)}
 
 
 def run_build_ids(root: Path, cfg: IDSConfig, workers: int = 0) -> dict[str, Any]:

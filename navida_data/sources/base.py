@@ -1,8 +1,13 @@
 """What every source yields: episodes with their trajectory row and encoded frames.
 
 A source is a small picklable object. ``iter_tasks`` lists cheap work descriptors in input
-order (one per input episode); ``load`` turns one into an :class:`Episode` (on a worker process)
-or raises :class:`~navida_data.errors.InputError` naming the file, the episode and what is wrong.
+order (one per trajectory); ``load`` turns one into a :class:`Loaded` (on a worker process): the
+trajectory's :class:`Episode` and the input episodes it rejected, each an
+:class:`~navida_data.errors.InputError` naming the file, the line or episode, and what is wrong.
+A source may also return a bare :class:`Episode` or raise an ``InputError`` for one input
+episode. An *input episode* is one annotation record of the source (a JSONL line, a StreamVLN
+entry, a VLN-CE episode); records that share a trajectory become one row with several
+instructions, so frames are stored once and IDS triplets are made once per trajectory.
 """
 
 from __future__ import annotations
@@ -42,6 +47,16 @@ class Episode:
         return str(self.row["episode_id"])
 
 
+@dataclass
+class Loaded:
+    """What one task gave: the trajectory row (or None), the input episodes it rejected, and how
+    many input episodes the task covered (accepted + rejected)."""
+
+    episode: Episode | None
+    rejects: list[InputError]
+    entries: int
+
+
 class Source(Protocol):
     name: str
 
@@ -53,7 +68,7 @@ class Source(Protocol):
 
     def count(self) -> int | None: ...
 
-    def load(self, task: Any) -> Episode: ...
+    def load(self, task: Any) -> Episode | Loaded: ...
 
 
 def fingerprint_file(path: Path) -> str:
@@ -111,3 +126,54 @@ def check_image(data: bytes, file: str, episode: str, max_pixels: int = DEFAULT_
         if fmt == "jpeg" and not data.rstrip(b"\x00").endswith(b"\xff\xd9"):
             raise InputError(file, "JPEG is truncated (no end-of-image marker)", episode, kind="bad_image")
     return Frame(0, data, fmt, w, h)
+
+
+@dataclass(frozen=True)
+class Group:
+    """A task: the input episodes that share one trajectory (same frames and actions)."""
+
+    row_id: str
+    trajectory: str
+    entries: tuple[Any, ...]
+
+
+@dataclass(frozen=True)
+class Reject:
+    """A task that is already known to be a rejected input episode (found while planning)."""
+
+    error: InputError
+
+
+def group_tasks(items: Iterator[tuple[str, str, Any, Any] | InputError]) -> list[Group | Reject]:
+    """Plan tasks from (entry id, trajectory, signature, payload) items in input order.
+
+    Entries with the same trajectory and signature (e.g. the same actions) form one group, placed
+    where its first entry was; a repeated entry id becomes a :class:`Reject`. A trajectory with
+    several signatures gets row ids ``t``, ``t#1``, ``t#2``...
+    """
+    out: list[Group | Reject] = []
+    where: dict[tuple[str, Any], int] = {}
+    per_traj: dict[str, int] = {}
+    seen: dict[str, Any] = {}
+    for item in items:
+        if isinstance(item, InputError):
+            out.append(Reject(item))
+            continue
+        eid, traj, sig, payload = item
+        if eid in seen:
+            out.append(Reject(InputError(getattr(payload, "file", ""), f"duplicate episode id {eid!r} (first at "
+                                         f"{seen[eid]})", eid, getattr(payload, "line", None), kind="duplicate")))
+            continue
+        line = getattr(payload, "line", None)
+        seen[eid] = f"line {line}" if line is not None else "an earlier record"
+        key = (traj, sig)
+        if key in where:
+            g = out[where[key]]
+            assert isinstance(g, Group)
+            out[where[key]] = Group(g.row_id, g.trajectory, g.entries + (payload,))
+            continue
+        k = per_traj.get(traj, 0)
+        per_traj[traj] = k + 1
+        where[key] = len(out)
+        out.append(Group(traj if k == 0 else f"{traj}#{k}", traj, (payload,)))
+    return out

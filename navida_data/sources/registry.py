@@ -1,14 +1,36 @@
-"""Sources by name, for pipeline configs."""
+"""Sources by name, for pipeline configs (``[ingest] source = "..."`` plus the source's options)."""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from navida_data.errors import ConfigError
-from navida_data.sources.base import Source
+from navida_data.sources.base import DEFAULT_MAX_PIXELS, Source
+from navida_data.sources.frames import FrameCheck
 
-KNOWN = ("synthetic",)
+KNOWN = ("synthetic", "navida", "streamvln", "vlnce")
+PATHS = {"annotations", "images", "root", "episodes", "gt", "frames"}
 
 
 def make(kind: str | None, spec: dict[str, Any], where: str) -> Source:
+    spec = {k: (Path(v) if k in PATHS and v is not None else v) for k, v in spec.items()}
+    check = FrameCheck(int(spec.pop("max_pixels", DEFAULT_MAX_PIXELS)), bool(spec.pop("verify_images", True)))
+    try:
+        if kind == "navida":
+            from navida_data.sources.navida import NavidaConfig, NavidaSource
+
+            return NavidaSource(NavidaConfig(check=check, **spec))
+        if kind == "streamvln":
+            from navida_data.sources.streamvln import StreamVLNConfig, StreamVLNSource
+
+            return StreamVLNSource(StreamVLNConfig(check=check, **spec))
+        if kind == "vlnce":
+            from navida_data.sources.vlnce import VLNCEConfig, VLNCESource
+
+            if "languages" in spec:
+                spec["languages"] = tuple(spec["languages"])
+            return VLNCESource(VLNCEConfig(check=check, **spec))
+    except TypeError as e:
+        raise ConfigError(f"{where}: {e}") from e
     raise ConfigError(f"{where}: unknown source {kind!r}; known: {list(KNOWN)}")

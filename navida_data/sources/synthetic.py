@@ -117,7 +117,7 @@ class SyntheticSource:
         split = "val_unseen" if cfg.val_every and scene % cfg.val_every == cfg.val_every - 1 else "train"
         row = {
             "episode_id": eid, "source": self.name, "split": split,
-            "scene_id": f"synth-s{cfg.seed}-scene{scene:04d}", "trajectory_id": eid,
+            "scene_id": f"synth-s{cfg.seed}-scene{scene:04d}", "trajectory_id": eid, "source_episode_ids": [eid],
             "instructions": [{"text": t, "language": "en", "instruction_id": f"{eid}-{j}"}
                              for j, t in enumerate(texts)],
             "actions": actions,

@@ -1,0 +1,127 @@
+"""``ingest navida``: NaVIDA's release layout.
+
+Annotations are JSON Lines ``{episode_id, video_id, instruction, actions}`` (actions end in STOP);
+frames are ``IMAGES/<video_id>/frame_<step>.jpg``, sorted numerically, N or N + 1 of them for N
+actions (the last is duplicated when there are N). Lines that share a ``video_id`` and actions
+are one trajectory with several instructions.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from navida_data.actions import Units
+from navida_data.errors import ConfigError, InputError
+from navida_data.sources.base import Episode, Group, Loaded, Reject, fingerprint_file, group_tasks
+from navida_data.sources.frames import FrameCheck, fit_frames, list_numbered, read_frames, safe_dir
+from navida_data.sources.records import check_actions, check_text, iter_jsonl, require
+
+FRAME_RE = re.compile(r"frame_(\d+)\.jpe?g")
+
+
+@dataclass(frozen=True)
+class Line:
+    file: str
+    line: int
+    episode_id: str
+    video_id: str
+    instruction: Any
+    actions: Any
+
+
+@dataclass(frozen=True)
+class NavidaConfig:
+    """annotations: the JSONL file; images: the directory holding ``<video_id>/frame_<k>.jpg``;
+    dataset_name: recorded as the source (``navida/<name>``); check: image checks."""
+
+    annotations: Path
+    images: Path
+    dataset_name: str = "r2r"
+    check: FrameCheck = field(default_factory=FrameCheck)
+
+    def __post_init__(self) -> None:
+        if not self.annotations.is_file():
+            raise ConfigError(f"--annotations {self.annotations}: no such file")
+        if not self.images.is_dir():
+            raise ConfigError(f"--images {self.images}: no such directory")
+
+
+class NavidaSource:
+    name = "navida"
+
+    def __init__(self, cfg: NavidaConfig) -> None:
+        self.cfg = cfg
+        self._tasks: list[Group | Reject] | None = None
+
+    def config(self) -> dict[str, Any]:
+        return {"source": self.name, "annotations": str(self.cfg.annotations), "images": str(self.cfg.images),
+                "dataset_name": self.cfg.dataset_name, "max_pixels": self.cfg.check.max_pixels,
+                "decode": self.cfg.check.decode}
+
+    def fingerprints(self) -> dict[str, str]:
+        return {str(self.cfg.annotations): fingerprint_file(self.cfg.annotations)}
+
+    def _plan(self) -> Iterator[tuple[str, str, Any, Any] | InputError]:
+        file = str(self.cfg.annotations)
+        for no, rec in iter_jsonl(self.cfg.annotations):
+            if isinstance(rec, InputError):
+                yield rec
+                continue
+            eid = str(rec.get("episode_id", ""))
+            try:
+                require(rec, ("episode_id", "video_id", "instruction", "actions"), file, eid or None, no)
+            except InputError as e:
+                yield e
+                continue
+            sig = tuple(rec["actions"]) if isinstance(rec["actions"], list) else repr(rec["actions"])
+            yield eid, str(rec["video_id"]), sig, Line(file, no, eid, str(rec["video_id"]), rec["instruction"],
+                                                       rec["actions"])
+
+    def tasks(self) -> list[Group | Reject]:
+        if self._tasks is None:
+            self._tasks = group_tasks(self._plan())
+        return self._tasks
+
+    def count(self) -> int:
+        return len(self.tasks())
+
+    def iter_tasks(self) -> Iterator[Group | Reject]:
+        return iter(self.tasks())
+
+    def load(self, task: Group | Reject) -> Loaded:
+        if isinstance(task, Reject):
+            return Loaded(None, [task.error], 1)
+        lines: list[Line] = list(task.entries)
+        first = lines[0]
+        rejects: list[InputError] = []
+        try:
+            actions = check_actions(first.actions, first.file, first.episode_id, first.line)
+            d = safe_dir(self.cfg.images, first.video_id, first.file, first.episode_id)
+            found = list_numbered(d, FRAME_RE, first.file, first.episode_id)
+            frames = read_frames([p for _, p, _ in found], self.cfg.images, first.file, first.episode_id,
+                                 self.cfg.check)
+            frames = fit_frames(frames, len(actions), first.file, first.episode_id, str(d))
+        except InputError as e:
+            # every line of the trajectory fails the same way, each named by its own line and episode
+            return Loaded(None, [InputError(e.file, e.reason, ln.episode_id, ln.line, e.kind) for ln in lines],
+                          len(lines))
+        instructions = []
+        for ln in lines:
+            try:
+                instructions.append({"text": check_text(ln.instruction, ln.file, ln.episode_id, ln.line),
+                                     "language": "en", "instruction_id": ln.episode_id})
+            except InputError as e:
+                rejects.append(e)
+        if not instructions:
+            return Loaded(None, rejects, len(lines))
+        units = Units()
+        row = {"episode_id": task.row_id, "source": f"navida/{self.cfg.dataset_name}", "split": "train",
+               "scene_id": "", "trajectory_id": task.trajectory,
+               "source_episode_ids": [i["instruction_id"] for i in instructions], "instructions": instructions, "actions": actions,
+               "poses": None, "timestamps_ns": None, "forward_m": units.forward_m, "turn_deg": units.turn_deg,
+               "num_frames": len(frames), "info": None}
+        return Loaded(Episode(row, frames, origin=first.file), rejects, len(lines))

@@ -1,0 +1,156 @@
+"""``ingest streamvln``: StreamVLN's layout.
+
+``annotations.json`` is a list of ``{id, video, instructions[], actions}`` where ``actions[0]``
+is a -1 placeholder and the action taken at frame k is ``actions[k + 1]``; STOP is never
+recorded (it is appended for the last frame) and ``len(actions) == len(frames)``. Frames are
+``ROOT/<video>/rgb/<n>.jpg``, 1-based in some sets and 0-based in DAgger: sorted numerically.
+Each entry is one input episode with all its instructions (one VLN sample per instruction).
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from navida_data.actions import Action, Units
+from navida_data.errors import ConfigError, InputError
+from navida_data.sources.base import Episode, Group, Loaded, Reject, fingerprint_file, group_tasks
+from navida_data.sources.frames import FrameCheck, fit_frames, list_numbered, read_frames, safe_dir
+from navida_data.sources.records import check_actions, check_text, load_json, require
+
+FRAME_RE = re.compile(r"(\d+)\.(?:jpe?g|png)")
+
+
+@dataclass(frozen=True)
+class Entry:
+    file: str
+    index: int
+    record: dict[str, Any]
+
+    @property
+    def line(self) -> None:
+        return None
+
+    @property
+    def episode_id(self) -> str:
+        return str(self.record.get("id", f"#{self.index}"))
+
+
+@dataclass(frozen=True)
+class StreamVLNConfig:
+    """annotations: ``annotations.json``; root: the directory holding ``<video>/rgb/``."""
+
+    annotations: Path
+    root: Path
+    check: FrameCheck = field(default_factory=FrameCheck)
+
+    def __post_init__(self) -> None:
+        if not self.annotations.is_file():
+            raise ConfigError(f"--annotations {self.annotations}: no such file")
+        if not self.root.is_dir():
+            raise ConfigError(f"--root {self.root}: no such directory")
+
+
+def convert_actions(raw: Any, file: str, episode: str) -> list[int]:
+    """StreamVLN actions (``[-1, a_0, ..., a_{M-2}]``) to atomic actions ending in STOP (length M)."""
+    if not isinstance(raw, list) or not raw:
+        raise InputError(file, "actions must be a non-empty list", episode, kind="invalid_record")
+    if raw[0] != -1:
+        raise InputError(file, f"actions[0] is {raw[0]!r}, expected the -1 placeholder of the StreamVLN layout",
+                         episode, kind="invalid_record")
+    rest = list(raw[1:])
+    if Action.STOP in rest:
+        i = rest.index(Action.STOP) + 1
+        raise InputError(file, f"STOP (0) recorded at index {i}; the StreamVLN layout never records STOP", episode,
+                         kind="unknown_action")
+    return check_actions(rest + [int(Action.STOP)], file, episode)
+
+
+class StreamVLNSource:
+    name = "streamvln"
+
+    def __init__(self, cfg: StreamVLNConfig) -> None:
+        self.cfg = cfg
+        self._tasks: list[Group | Reject] | None = None
+
+    def config(self) -> dict[str, Any]:
+        return {"source": self.name, "annotations": str(self.cfg.annotations), "root": str(self.cfg.root),
+                "max_pixels": self.cfg.check.max_pixels, "decode": self.cfg.check.decode}
+
+    def fingerprints(self) -> dict[str, str]:
+        return {str(self.cfg.annotations): fingerprint_file(self.cfg.annotations)}
+
+    def _plan(self) -> Iterator[tuple[str, str, Any, Any] | InputError]:
+        file = str(self.cfg.annotations)
+        doc = load_json(self.cfg.annotations)
+        if not isinstance(doc, list):
+            raise InputError(file, f"expected a JSON list of episodes, got {type(doc).__name__}", kind="invalid_json")
+        for i, rec in enumerate(doc):
+            if not isinstance(rec, dict):
+                yield InputError(file, f"entry {i} is not a JSON object", kind="invalid_record")
+                continue
+            e = Entry(file, i, rec)
+            try:
+                require(rec, ("id", "video", "instructions", "actions"), file, e.episode_id, None)
+            except InputError as err:
+                yield err
+                continue
+            sig = tuple(rec["actions"]) if isinstance(rec["actions"], list) else repr(rec["actions"])
+            yield e.episode_id, str(rec["video"]), sig, e
+
+    def tasks(self) -> list[Group | Reject]:
+        if self._tasks is None:
+            self._tasks = group_tasks(self._plan())
+        return self._tasks
+
+    def count(self) -> int:
+        return len(self.tasks())
+
+    def iter_tasks(self) -> Iterator[Group | Reject]:
+        return iter(self.tasks())
+
+    def load(self, task: Group | Reject) -> Loaded:
+        if isinstance(task, Reject):
+            return Loaded(None, [task.error], 1)
+        entries: list[Entry] = list(task.entries)
+        first = entries[0]
+        file, eid = first.file, first.episode_id
+        try:
+            actions = convert_actions(first.record["actions"], file, eid)
+            d = safe_dir(self.cfg.root, str(first.record["video"]), file, eid) / "rgb"
+            found = list_numbered(d, FRAME_RE, file, eid)
+            if len(found) != len(actions):
+                raise InputError(file, f"{len(found)} frames in {d} for {len(actions)} actions entries; the StreamVLN "
+                                 f"layout needs len(actions) == len(frames)", eid, kind="frame_count")
+            frames = read_frames([p for _, p, _ in found], self.cfg.root, file, eid, self.cfg.check)
+            frames = fit_frames(frames, len(actions), file, eid, str(d))
+        except InputError as e:
+            return Loaded(None, [InputError(e.file, e.reason, en.episode_id, None, e.kind) for en in entries],
+                          len(entries))
+        instructions: list[dict[str, Any]] = []
+        kept: list[str] = []
+        rejects: list[InputError] = []
+        for en in entries:
+            texts = en.record["instructions"]
+            try:
+                if not isinstance(texts, list) or not texts:
+                    raise InputError(file, "no instructions", en.episode_id, kind="empty_instruction")
+                mine = [{"text": check_text(t, file, en.episode_id, what=f"instruction {j}"), "language": "en",
+                         "instruction_id": f"{en.episode_id}-{j}"} for j, t in enumerate(texts)]
+            except InputError as e:
+                rejects.append(e)
+                continue
+            instructions.extend(mine)
+            kept.append(en.episode_id)
+        if not instructions:
+            return Loaded(None, rejects, len(entries))
+        units = Units()
+        row = {"episode_id": task.row_id if len(entries) > 1 or "#" in task.row_id else eid,
+               "source": self.name, "split": "train", "scene_id": "", "trajectory_id": task.trajectory,
+               "source_episode_ids": kept,
+               "instructions": instructions, "actions": actions, "poses": None, "timestamps_ns": None,
+               "forward_m": units.forward_m, "turn_deg": units.turn_deg, "num_frames": len(frames), "info": None}
+        return Loaded(Episode(row, frames, origin=file), rejects, len(entries))

@@ -1,0 +1,226 @@
+"""``ingest vlnce``: R2R-CE and RxR-CE episodes with their ground truth, frames optional.
+
+``SPLIT.json.gz`` holds ``episodes`` (start position, start rotation quaternion x, y, z, w,
+instruction, trajectory id); ``SPLIT_gt.json.gz`` maps ``str(episode_id)`` to ``{actions,
+forward_steps, locations}``. Poses are the start pose (Habitat, y up; yaw about +y from the
+quaternion) rolled out through the actions at ``turn_deg``; the gt locations are kept so
+``validate`` can replay the episode against them. Episodes of one trajectory with the same start
+and actions are one row with several instructions.
+
+Frames, when given, come from ``FRAMES/<episode_id>/frame_<k>.jpg`` (NaVIDA style) or from
+JanusVLN's renders ``FRAMES/<episode_id>/step_<kkkk>_<action>.png``, whose names carry the action
+taken at that frame and must agree with the gt actions.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from navida_data.actions import Pose, Units, rollout, yaw_from_quaternion
+from navida_data.errors import ConfigError, InputError
+from navida_data.sources.base import Episode, Frame, Group, Loaded, Reject, fingerprint_file, group_tasks
+from navida_data.sources.frames import FrameCheck, fit_frames, list_numbered, read_frames, safe_dir
+from navida_data.sources.records import check_actions, check_text, load_json
+
+NAVIDA_FRAME = re.compile(r"frame_(\d+)\.jpe?g")
+JANUS_FRAME = re.compile(r"step_(\d+)_(move_forward|turn_left|turn_right|stop)\.png")
+JANUS_ACTIONS = {"stop": 0, "move_forward": 1, "turn_left": 2, "turn_right": 3}
+R2R_LANGUAGE = "en"
+
+
+@dataclass(frozen=True)
+class VLNCEEpisode:
+    file: str
+    episode_id: str
+    trajectory_id: str
+    scene_id: str
+    start_position: list[float]
+    start_rotation: list[float]
+    text: Any
+    language: str
+    instruction_id: str
+    geodesic_distance: float | None
+    goal: list[float] | None
+    gt: dict[str, Any] | None
+
+    @property
+    def line(self) -> None:
+        return None
+
+
+@dataclass(frozen=True)
+class VLNCEConfig:
+    """episodes / gt: the split's json.gz files; frames: optional frame root; languages: RxR
+    languages to keep (R2R has none and is always kept); turn_deg / forward_m: the units of the
+    gt actions."""
+
+    episodes: Path
+    gt: Path
+    frames: Path | None = None
+    languages: tuple[str, ...] = ("en-US", "en-IN")
+    turn_deg: float = 15.0
+    forward_m: float = 0.25
+    check: FrameCheck = field(default_factory=FrameCheck)
+
+    def __post_init__(self) -> None:
+        for opt, p in (("--episodes", self.episodes), ("--gt", self.gt)):
+            if not p.is_file():
+                raise ConfigError(f"{opt} {p}: no such file")
+        if self.frames is not None and not self.frames.is_dir():
+            raise ConfigError(f"--frames {self.frames}: no such directory")
+        Units(self.forward_m, self.turn_deg)
+
+    @property
+    def split(self) -> str:
+        name = self.episodes.name
+        for suffix in (".json.gz", ".json"):
+            if name.endswith(suffix):
+                return name[: -len(suffix)]
+        return name
+
+
+class VLNCESource:
+    name = "vlnce"
+
+    def __init__(self, cfg: VLNCEConfig) -> None:
+        self.cfg = cfg
+        self._tasks: list[Group | Reject] | None = None
+
+    def config(self) -> dict[str, Any]:
+        c = self.cfg
+        return {"source": self.name, "episodes": str(c.episodes), "gt": str(c.gt),
+                "frames": None if c.frames is None else str(c.frames), "languages": list(c.languages),
+                "turn_deg": c.turn_deg, "forward_m": c.forward_m, "max_pixels": c.check.max_pixels,
+                "decode": c.check.decode}
+
+    def fingerprints(self) -> dict[str, str]:
+        return {str(p): fingerprint_file(p) for p in (self.cfg.episodes, self.cfg.gt)}
+
+    def _plan(self) -> Iterator[tuple[str, str, Any, Any] | InputError]:
+        file = str(self.cfg.episodes)
+        doc = load_json(self.cfg.episodes)
+        gt = load_json(self.cfg.gt)
+        if not isinstance(doc, dict) or not isinstance(doc.get("episodes"), list):
+            raise InputError(file, "expected an object with an 'episodes' list", kind="invalid_json")
+        if not isinstance(gt, dict):
+            raise InputError(str(self.cfg.gt), "expected an object mapping episode ids to ground truth",
+                             kind="invalid_json")
+        for i, ep in enumerate(doc["episodes"]):
+            if not isinstance(ep, dict) or "episode_id" not in ep:
+                yield InputError(file, f"episode entry {i} has no episode_id", kind="invalid_record")
+                continue
+            eid = str(ep["episode_id"])
+            ins = ep.get("instruction") or {}
+            lang = ins.get("language") or ep.get("language") or R2R_LANGUAGE
+            if lang != R2R_LANGUAGE and self.cfg.languages and lang not in self.cfg.languages:
+                yield InputError(file, f"language {lang} not in --languages {','.join(self.cfg.languages)}", eid,
+                                 kind="filtered_language")
+                continue
+            missing = [k for k in ("trajectory_id", "start_position", "start_rotation", "scene_id") if k not in ep]
+            if missing:
+                yield InputError(file, f"missing field(s) {missing}", eid, kind="invalid_record")
+                continue
+            g = gt.get(eid)
+            goals = ep.get("goals") or [{}]
+            item = VLNCEEpisode(file, eid, str(ep["trajectory_id"]), str(ep["scene_id"]), ep["start_position"],
+                                ep["start_rotation"], ins.get("instruction_text"), lang,
+                                str(ins.get("instruction_id", eid)), (ep.get("info") or {}).get("geodesic_distance"),
+                                goals[0].get("position"), g if isinstance(g, dict) else None)
+            sig = (tuple(g.get("actions", ())) if isinstance(g, dict) else None,
+                   tuple(ep["start_position"]), tuple(ep["start_rotation"]))
+            yield eid, f"{self.cfg.split}-traj{ep['trajectory_id']}", sig, item
+
+    def tasks(self) -> list[Group | Reject]:
+        if self._tasks is None:
+            self._tasks = group_tasks(self._plan())
+        return self._tasks
+
+    def count(self) -> int:
+        return len(self.tasks())
+
+    def iter_tasks(self) -> Iterator[Group | Reject]:
+        return iter(self.tasks())
+
+    def _check_gt(self, ep: VLNCEEpisode) -> list[int]:
+        gt_file = str(self.cfg.gt)
+        if ep.gt is None:
+            raise InputError(gt_file, "no ground truth for the episode", ep.episode_id, kind="missing_gt")
+        actions = check_actions(ep.gt.get("actions"), gt_file, ep.episode_id)
+        n_fwd = actions.count(1)
+        locs = ep.gt.get("locations")
+        if ep.gt.get("forward_steps", n_fwd) != n_fwd:
+            raise InputError(gt_file, f"forward_steps {ep.gt.get('forward_steps')} != {n_fwd} FORWARD actions",
+                             ep.episode_id, kind="invalid_gt")
+        if not isinstance(locs, list) or len(locs) != n_fwd + 1:
+            raise InputError(gt_file, f"{len(locs) if isinstance(locs, list) else 'no'} locations for {n_fwd} "
+                             f"forward steps (expected forward_steps + 1)", ep.episode_id, kind="invalid_gt")
+        if len(ep.start_rotation) != 4 or len(ep.start_position) != 3:
+            raise InputError(ep.file, "start_position must be x, y, z and start_rotation x, y, z, w", ep.episode_id,
+                             kind="invalid_record")
+        return actions
+
+    def _frames(self, eps: list[VLNCEEpisode], actions: list[int]) -> list[Frame]:
+        assert self.cfg.frames is not None
+        root = self.cfg.frames
+        first = eps[0]
+        d = None
+        for ep in eps:
+            cand = safe_dir(root, ep.episode_id, first.file, ep.episode_id)
+            if cand.is_dir():
+                d = cand
+                break
+        if d is None:
+            raise InputError(first.file, f"no frame directory for episode(s) {[e.episode_id for e in eps]} in {root}",
+                             first.episode_id, kind="missing_frames")
+        names = {p.name for p in d.iterdir()}
+        if any(JANUS_FRAME.fullmatch(n) for n in names):
+            found = list_numbered(d, JANUS_FRAME, first.file, first.episode_id)
+            for (n, p, m), k in zip(found, range(len(found))):
+                want = actions[k] if k < len(actions) else None
+                got = JANUS_ACTIONS[m.group(2)]
+                if want is not None and got != want:
+                    raise InputError(first.file, f"frame {p.name} says {m.group(2)} but gt action {k} is {want}; "
+                                     f"frames and gt disagree", first.episode_id, kind="frames_disagree")
+        else:
+            found = list_numbered(d, NAVIDA_FRAME, first.file, first.episode_id)
+        frames = read_frames([p for _, p, _ in found], root, first.file, first.episode_id, self.cfg.check)
+        return fit_frames(frames, len(actions), first.file, first.episode_id, str(d))
+
+    def load(self, task: Group | Reject) -> Loaded:
+        if isinstance(task, Reject):
+            return Loaded(None, [task.error], 1)
+        eps: list[VLNCEEpisode] = list(task.entries)
+        first = eps[0]
+        units = Units(self.cfg.forward_m, self.cfg.turn_deg)
+        try:
+            actions = self._check_gt(first)
+            frames = self._frames(eps, actions) if self.cfg.frames is not None else []
+        except InputError as e:
+            return Loaded(None, [InputError(e.file, e.reason, ep.episode_id, None, e.kind) for ep in eps], len(eps))
+        instructions, rejects = [], []
+        for ep in eps:
+            try:
+                instructions.append({"text": check_text(ep.text, ep.file, ep.episode_id), "language": ep.language,
+                                     "instruction_id": ep.episode_id})
+            except InputError as e:
+                rejects.append(e)
+        if not instructions:
+            return Loaded(None, rejects, len(eps))
+        x, y, z = (float(v) for v in first.start_position)
+        start = Pose(x, y, z, yaw_from_quaternion(*(float(v) for v in first.start_rotation)))
+        poses = rollout(start, actions, units)
+        assert first.gt is not None
+        info = {"gt_locations": first.gt["locations"], "geodesic_distance": first.geodesic_distance,
+                "goal": first.goal, "episode_ids": [ep.episode_id for ep in eps]}
+        row = {"episode_id": task.row_id, "source": self.name, "split": self.cfg.split, "scene_id": first.scene_id,
+               "trajectory_id": first.trajectory_id, "source_episode_ids": [i["instruction_id"] for i in instructions],
+               "instructions": instructions, "actions": actions,
+               "poses": [{"x": p.x, "y": p.y, "z": p.z, "yaw": p.yaw} for p in poses], "timestamps_ns": None,
+               "forward_m": units.forward_m, "turn_deg": units.turn_deg, "num_frames": len(frames),
+               "info": json.dumps(info)}
+        return Loaded(Episode(row, frames, origin=first.file), rejects, len(eps))

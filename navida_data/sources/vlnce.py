@@ -126,12 +126,16 @@ class VLNCESource:
                 yield InputError(file, f"missing field(s) {missing}", eid, kind="invalid_record")
                 continue
             g = gt.get(eid)
+            if not isinstance(g, dict):
+                yield InputError(str(self.cfg.gt), "no ground truth for the episode", eid, kind="missing_gt")
+                continue
             goals = ep.get("goals") or [{}]
             item = VLNCEEpisode(file, eid, str(ep["trajectory_id"]), str(ep["scene_id"]), ep["start_position"],
                                 ep["start_rotation"], ins.get("instruction_text"), lang,
                                 str(ins.get("instruction_id", eid)), (ep.get("info") or {}).get("geodesic_distance"),
-                                goals[0].get("position"), g if isinstance(g, dict) else None)
-            sig = (tuple(g.get("actions", ())) if isinstance(g, dict) else None,
+                                goals[0].get("position"), g)
+            acts = g.get("actions")
+            sig = (tuple(acts) if isinstance(acts, list) else repr(acts),
                    tuple(ep["start_position"]), tuple(ep["start_rotation"]))
             yield eid, f"{self.cfg.split}-traj{ep['trajectory_id']}", sig, item
 
@@ -195,22 +199,28 @@ class VLNCESource:
         if isinstance(task, Reject):
             return Loaded(None, [task.error], 1)
         eps: list[VLNCEEpisode] = list(task.entries)
-        first = eps[0]
         units = Units(self.cfg.forward_m, self.cfg.turn_deg)
-        try:
-            actions = self._check_gt(first)
-            frames = self._frames(eps, actions) if self.cfg.frames is not None else []
-        except InputError as e:
-            return Loaded(None, [InputError(e.file, e.reason, ep.episode_id, None, e.kind) for ep in eps], len(eps))
-        instructions, rejects = [], []
-        for ep in eps:
+        rejects: list[InputError] = []
+        good: list[VLNCEEpisode] = []
+        actions: list[int] = []
+        for ep in eps:  # each episode carries its own gt record: check them one by one
             try:
-                instructions.append({"text": check_text(ep.text, ep.file, ep.episode_id), "language": ep.language,
-                                     "instruction_id": ep.episode_id})
+                actions = self._check_gt(ep)
+                check_text(ep.text, ep.file, ep.episode_id)
+                good.append(ep)
             except InputError as e:
                 rejects.append(e)
-        if not instructions:
+        if not good:
             return Loaded(None, rejects, len(eps))
+        first = good[0]
+        actions = self._check_gt(first)
+        try:
+            frames = self._frames(good, actions) if self.cfg.frames is not None else []
+        except InputError as e:
+            return Loaded(None, rejects + [InputError(e.file, e.reason, ep.episode_id, None, e.kind) for ep in good],
+                          len(eps))
+        instructions = [{"text": check_text(ep.text, ep.file, ep.episode_id), "language": ep.language,
+                         "instruction_id": ep.episode_id} for ep in good]
         x, y, z = (float(v) for v in first.start_position)
         start = Pose(x, y, z, yaw_from_quaternion(*(float(v) for v in first.start_rotation)))
         poses = rollout(start, actions, units)

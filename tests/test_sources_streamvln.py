@@ -1,0 +1,96 @@
+import json
+
+import pyarrow.parquet as pq
+import pytest
+
+from navida_data import layout
+from navida_data.chunking import run_chunk
+from navida_data.errors import InputError
+from navida_data.hpac import HPACConfig
+from navida_data.ingest import IngestConfig, run_ingest
+from navida_data.samples.ids import IDSConfig, run_build_ids
+from navida_data.samples.vln import VLNConfig, run_build_vln
+from navida_data.shards import shard_files
+from navida_data.sources.streamvln import StreamVLNConfig, StreamVLNSource
+from navida_data.stats import collect
+from navida_data.validate import validate
+from tests.fixtures import image, streamvln_entry, write_streamvln
+
+A = [1, 1, 2, 2, 2, 1, 1, 1, 1, 1, 3]  # recorded actions after the placeholder: 11, STOP never recorded
+LOOSE = IngestConfig(workers=1, max_reject_fraction=1.0)
+
+
+@pytest.mark.parametrize("first", [0, 1])
+def test_layout_converts_actions_and_flows_through(tmp_path, first):
+    # frame k's action is actions[k + 1]; len(actions) == len(frames) == 12
+    entries = [streamvln_entry(0, "images/ep_a", A), streamvln_entry(1, "images/ep_b", A[:4], ["one"])]
+    ann, root = write_streamvln(tmp_path / "in", entries, {"images/ep_a": 12, "images/ep_b": 5}, first=first)
+    out = tmp_path / "out"
+    res = run_ingest(StreamVLNSource(StreamVLNConfig(ann, root)), out, LOOSE)
+    assert (res.input_episodes, res.ingested, res.rejected) == (2, 2, 0)
+    traj = pq.read_table(shard_files(out, "trajectories", 0)[0]).to_pylist()
+    assert traj[0]["actions"] == A + [0] and traj[0]["num_frames"] == 13
+    assert [i["text"] for i in traj[0]["instructions"]] == ["go to the kitchen", "enter the kitchen"]
+    frames = pq.read_table(shard_files(out, "frames", 0)[0]).to_pylist()
+    a = [f["image"] for f in frames if f["episode_id"] == traj[0]["episode_id"]]
+    assert a[:12] == [image(k) for k in range(12)] and a[12] == a[11]
+    run_chunk(out, HPACConfig(), workers=1)
+    run_build_ids(out, IDSConfig(), workers=1)
+    vln = run_build_vln(out, VLNConfig(), workers=1)
+    chunks = pq.read_table(shard_files(out, "chunks", 0)[0]).to_pylist()
+    n = [len(c["chunks"]) for c in chunks if c["task"] == "vln"]
+    assert vln["counts"]["samples"] == 2 * n[0] + n[1]  # one sample per instruction
+    assert validate(out).ok and collect(out)["episodes"] == {"streamvln/train": 2}
+
+
+BAD = {
+    "no placeholder": ({"actions": [1] + A}, "invalid_record", "expected the -1 placeholder"),
+    "STOP recorded": ({"actions": [-1] + A[:-1] + [0]}, "unknown_action", "never records STOP"),
+    "unknown action": ({"actions": [-1, 1, 5] + A[2:]}, "unknown_action", "unknown action id 5"),
+    "count mismatch": ({"actions": [-1] + A + [1]}, "frame_count", "len(actions) == len(frames)"),
+    "empty instruction": ({"instructions": ["fine", ""]}, "empty_instruction", "empty instruction 1"),
+    "no instructions": ({"instructions": []}, "empty_instruction", "no instructions"),
+    "missing rgb": ({"video": "images/nowhere"}, "missing_frames", "does not exist"),
+    "outside root": ({"video": "../../.."}, "unsafe_path", "outside the input root"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_entries(tmp_path, case):
+    change, kind, text = BAD[case]
+    bad = {**streamvln_entry(7, "images/ep_a", A), **change}
+    ann, root = write_streamvln(tmp_path / "in", [streamvln_entry(0, "images/ep_b", A), bad],
+                                {"images/ep_a": 12, "images/ep_b": 12})
+    res = run_ingest(StreamVLNSource(StreamVLNConfig(ann, root)), tmp_path / "out", LOOSE)
+    assert (res.input_episodes, res.ingested, res.rejected) == (2, 1, 1)
+    r = json.loads((tmp_path / "out" / layout.REJECTS).read_text())
+    assert r["kind"] == kind and text in r["reason"] and r["episode_id"] == "7", r
+
+
+def test_duplicate_ids(tmp_path):
+    ann, root = write_streamvln(tmp_path / "in", [streamvln_entry(0, "images/ep_a", A),
+                                                  streamvln_entry(0, "images/ep_b", A)],
+                                {"images/ep_a": 12, "images/ep_b": 12})
+    res = run_ingest(StreamVLNSource(StreamVLNConfig(ann, root)), tmp_path / "out", LOOSE)
+    assert res.rejected == 1 and res.rejects[0]["kind"] == "duplicate"
+
+
+@pytest.mark.parametrize("content,reason", [(b'[{"id": 0,', "invalid JSON at line 1"),
+                                            (b'["caf\xe9"]', "invalid UTF-8 at byte 5"),
+                                            (b'{"id": 0}', "expected a JSON list")])
+def test_broken_annotation_file_is_one_clear_error(tmp_path, content, reason):
+    ann = tmp_path / "annotations.json"
+    ann.write_bytes(content)
+    with pytest.raises(InputError, match=reason) as e:
+        run_ingest(StreamVLNSource(StreamVLNConfig(ann, tmp_path)), tmp_path / "out", LOOSE)
+    assert str(ann) in str(e.value)
+
+
+def test_missing_image_folders_are_counted(tmp_path):
+    # like StreamVLN's R2R release: annotations for episodes whose frames were never shipped
+    entries = [streamvln_entry(i, f"images/ep_{i}", A) for i in range(5)]
+    ann, root = write_streamvln(tmp_path / "in", entries, {"images/ep_0": 12, "images/ep_3": 12})
+    res = run_ingest(StreamVLNSource(StreamVLNConfig(ann, root)), tmp_path / "out", LOOSE)
+    counts = json.loads((tmp_path / "out" / "manifest.json").read_text())["stages"]["ingest"]["counts"]
+    assert (counts["input_episodes"], counts["annotated_with_frames"], counts["rejected"]) == (5, 2, 3)
+    assert counts["rejects_by_kind"] == {"missing_frames": 3} and res.ingested == 2

@@ -14,8 +14,7 @@ from concurrent.futures import Future, ProcessPoolExecutor
 from typing import TypeVar
 
 from rich.console import Console
-from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
-                           TimeRemainingColumn)
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -46,8 +45,8 @@ def ordered_map(fn: Callable[[T], R], items: Iterable[T], workers: int = 1) -> I
     """``map(fn, items)`` on ``workers`` processes, in order, with bounded look-ahead."""
     if workers <= 1:
         _init_worker()
-        for it in items:
-            yield fn(it)
+        for x in items:
+            yield fn(x)
         return
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context("spawn")
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker) as pool:

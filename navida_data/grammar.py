@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Iterable, Sequence
-from enum import Enum
+from enum import StrEnum
 from typing import NamedTuple
 
 from navida_data.actions import Action, Units
@@ -23,10 +23,10 @@ class SubAction(NamedTuple):
     """``count`` repetitions of one atomic ``action``."""
 
     action: int
-    count: int
+    count: int  # type: ignore[assignment]  # shadows tuple.count on purpose: the schema's field name
 
 
-class Style(str, Enum):
+class Style(StrEnum):
     """Text styles of the action grammar."""
 
     navida = "navida"

@@ -71,7 +71,7 @@ def episode_rng(seed: int, task: str, episode_id: str) -> np.random.Generator:
     return np.random.Generator(np.random.PCG64(stable_seed(seed, task, episode_id)))
 
 
-def hpac(actions: Sequence[int], draws: Sequence[float], p: float = 0.7, n: int = 3,
+def hpac(actions: Sequence[int], draws: Sequence[float] | np.ndarray, p: float = 0.7, n: int = 3,
          max_units: int = 3) -> list[Chunk]:
     """Chunk ``actions`` with the uniform ``draws`` (one per action from index 1)."""
     if len(actions) == 0:

@@ -23,11 +23,16 @@ from navida_data.engine import default_workers, ordered_map, tracked
 from navida_data.errors import ConfigError, DatasetError, InputError, NavidaError, TooManyRejects
 from navida_data.manifest import load_manifest, save_manifest
 from navida_data.schemas import to_table
-from navida_data.shards import (FileRecord, ShardWriter, WriterConfig, remove_shard_files, remove_stale_tmp,
-                                write_bytes_atomic,
-                                write_json_atomic)
+from navida_data.shards import (
+    FileRecord,
+    ShardWriter,
+    WriterConfig,
+    remove_shard_files,
+    remove_stale_tmp,
+    write_bytes_atomic,
+    write_json_atomic,
+)
 from navida_data.sources.base import Episode, Loaded, Source
-
 
 NOT_COUNTED_AS_REJECTS = frozenset({"filtered_language"})
 """Reject kinds that are selections asked for (e.g. --languages), not bad input: they are listed
@@ -104,9 +109,10 @@ class _ShardState:
     def add(self, ep: Episode) -> None:
         self.rows.append(ep.row)
         if ep.frames:
-            cols = {"episode_id": [ep.episode_id] * len(ep.frames), "step": [f.step for f in ep.frames],
-                    "image": [f.image for f in ep.frames], "format": [f.format for f in ep.frames],
-                    "width": [f.width for f in ep.frames], "height": [f.height for f in ep.frames]}
+            cols: dict[str, list[Any]] = {
+                "episode_id": [ep.episode_id] * len(ep.frames), "step": [f.step for f in ep.frames],
+                "image": [f.image for f in ep.frames], "format": [f.format for f in ep.frames],
+                "width": [f.width for f in ep.frames], "height": [f.height for f in ep.frames]}
             self.frames.write(to_table(cols, "frames"))
             self.frame_rows += len(ep.frames)
             self.frame_bytes += sum(len(f.image) for f in ep.frames)

@@ -10,10 +10,10 @@ import cv2
 import numpy as np
 import pyarrow.compute as pc
 
+from navida_data import layout
 from navida_data.errors import DatasetError
 from navida_data.manifest import load_manifest
 from navida_data.shards import read_table, shard_files, table_schema_name
-from navida_data import layout
 
 
 def find_sample(root: Path, sample_id: str) -> tuple[str, int, dict[str, Any]]:

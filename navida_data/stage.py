@@ -75,7 +75,7 @@ def run_stage(root: Path, stage: str, params: Any, fn: ShardFn, workers: int = 0
     """Run ``fn`` over every shard of the dataset at ``root``; returns the stage's manifest entry."""
     m = load_manifest(root)
     upstream = {u: require_stage(m, root, u, HINTS.get(u, u))["key"] for u in UPSTREAM[stage]}
-    config = asdict(params) if is_dataclass(params) else dict(params)
+    config = asdict(params) if is_dataclass(params) and not isinstance(params, type) else dict(params)
     key = hashlib.sha256(json.dumps({"stage": stage, "config": config, "upstream": upstream},
                                     sort_keys=True, default=str).encode()).hexdigest()[:16]
     old = m["stages"].get(stage)

@@ -57,8 +57,8 @@ class Report:
 
 
 def _check_files(root: Path, m: dict[str, Any], rep: Report, hashes: bool) -> None:
-    for stage, st in m["stages"].items():
-        for table, files in st.get("files", {}).items():
+    for st in m["stages"].values():
+        for files in st.get("files", {}).values():
             for f in files:
                 p = root / f["path"]
                 rep.checked["files"] += 1
@@ -251,7 +251,8 @@ def _check_samples(task: str, rows: list[dict[str, Any]], episodes: dict[str, di
             rep.add(task, where, eid, f"sample {s['sample_id']} target differs from its chunk")
         styles = [render(subs, units, st) for st in Style]
         if s["target_text"] not in styles:
-            rep.add(task, where, eid, f"sample {s['sample_id']} target text {s['target_text']!r} does not render its target")
+            rep.add(task, where, eid,
+                    f"sample {s['sample_id']} target text {s['target_text']!r} does not render its target")
         t = s["start_step"]
         if task == "ids":
             if s["goal_step"] != t + s["num_atomic"]:

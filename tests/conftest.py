@@ -23,6 +23,7 @@ from navida_data.samples.ids import IDSConfig, run_build_ids  # noqa: E402
 from navida_data.samples.vln import VLNConfig, run_build_vln  # noqa: E402
 from navida_data.sources.synthetic import SyntheticConfig, SyntheticSource  # noqa: E402
 
+
 def _shared() -> Path:
     """The shared real data: $NAVIDA_SHARED, else ../shared beside the checkout, else /work/shared."""
     for c in (os.environ.get("NAVIDA_SHARED"), Path(__file__).resolve().parents[2] / "shared", "/work/shared"):

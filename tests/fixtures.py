@@ -45,7 +45,8 @@ def navida_line(eid: Any, video: str, actions: list[int], text: str = "walk past
     return {"episode_id": eid, "video_id": video, "instruction": text, "actions": actions}
 
 
-def write_streamvln(root: Path, entries: list[dict[str, Any]], frames: dict[str, int], first: int = 1) -> tuple[Path, Path]:
+def write_streamvln(root: Path, entries: list[dict[str, Any]], frames: dict[str, int],
+                    first: int = 1) -> tuple[Path, Path]:
     """annotations.json and <video>/rgb/<n>.jpg numbered from ``first``."""
     root.mkdir(parents=True, exist_ok=True)
     ann = root / "annotations.json"

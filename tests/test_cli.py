@@ -84,3 +84,39 @@ def test_rebuilt_directory_does_not_load_a_stale_cache(tmp_path):
         assert len(ids) == n
         lens.append(ids[0]["episode_id"])
     assert lens == ["synth-s1-000000", "synth-s2-000000"]
+
+
+def test_ingest_commands_for_each_layout(tmp_path):
+    from tests.conftest import R2R_VAL_SEEN
+    from tests.fixtures import navida_line, streamvln_entry, write_navida, write_streamvln, write_vlnce_subset
+
+    ann, images = write_navida(tmp_path / "n", [navida_line(1, "v", [1, 1, 0]), navida_line(2, "w", [1, 1, 0])],
+                               {"v": 3})
+    res = runner.invoke(app, ["ingest", "navida", "--annotations", str(ann), "--images", str(images),
+                              "--out", str(tmp_path / "dn"), "--workers", "1"])
+    assert res.exit_code == 1  # 1 of 2 rejected > 1%: the summary is still printed
+    assert "missing_frames" in res.output and "input_episodes" in res.output
+    out = ok("ingest", "navida", "--annotations", ann, "--images", images, "--out", tmp_path / "dn",
+             "--max-reject-fraction", 0.5, "--workers", 1)
+    assert "rejected input episodes by reason" in out
+    ann, root = write_streamvln(tmp_path / "s", [streamvln_entry(0, "v", [1, 2])], {"v": 3})
+    out = ok("ingest", "streamvln", "--annotations", ann, "--root", root, "--out", tmp_path / "ds", "--workers", 1)
+    assert "ingested" in out
+    if R2R_VAL_SEEN.exists():
+        ep, gt = write_vlnce_subset(R2R_VAL_SEEN, tmp_path / "v", 3)
+        ok("ingest", "vlnce", "--episodes", ep, "--gt", gt, "--out", tmp_path / "dv", "--workers", 1)
+        ok("chunk", tmp_path / "dv", "--workers", 1)
+        rep = json.loads(ok("validate", tmp_path / "dv", "--json"))
+        assert rep["ok"] and len(rep["replay"]) == 1 and rep["replay"][0]["max_m"] < 0.5
+        res = subprocess.run([sys.executable, "-m", "navida_data", "build-ids", str(tmp_path / "dv")],
+                             capture_output=True, text=True)
+        assert res.returncode == 1 and "has no frames" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_broken_annotation_file_is_one_line(tmp_path):
+    ann = tmp_path / "annotations.json"
+    ann.write_text("[{")
+    res = subprocess.run([sys.executable, "-m", "navida_data", "ingest", "streamvln", "--annotations", str(ann),
+                          "--root", str(tmp_path), "--out", str(tmp_path / "o")], capture_output=True, text=True)
+    assert res.returncode == 1 and "Traceback" not in res.stderr
+    assert f"{ann}: invalid JSON at line 1" in res.stderr

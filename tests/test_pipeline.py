@@ -5,8 +5,6 @@ from navida_data.pipeline import load_pipeline
 from navida_data.sources.synthetic import SyntheticSource
 
 
-
-
 def test_default_pipeline_loads():
     from pathlib import Path
 

@@ -75,7 +75,8 @@ class _NoFrames:
         return iter(range(2))
 
     def load(self, i):
-        return Episode({**ROW, "episode_id": f"e{i}", "scene_id": "s", "trajectory_id": None, "source_episode_ids": [f"e{i}"], "actions": [1, 1, 0],
+        return Episode({**ROW, "episode_id": f"e{i}", "scene_id": "s", "trajectory_id": None,
+                        "source_episode_ids": [f"e{i}"], "actions": [1, 1, 0],
                         "poses": None, "timestamps_ns": None, "num_frames": 0, "info": None})
 
 

@@ -156,7 +156,8 @@ def test_gt_errors_and_language_filter(tmp_path):
         eps[12]["instruction"]["language"] = "en-IN"
 
     ep, gt = write_vlnce_subset(R2R_VAL_SEEN, tmp_path / "in", 15, edit=edit)
-    res = run_ingest(VLNCESource(VLNCEConfig(ep, gt)), tmp_path / "out", IngestConfig(workers=1, max_reject_fraction=0.25))
+    res = run_ingest(VLNCESource(VLNCEConfig(ep, gt)), tmp_path / "out",
+                     IngestConfig(workers=1, max_reject_fraction=0.25))
     kinds = {r["episode_id"]: r["kind"] for r in res.rejects}
     assert res.input_episodes == 15 == res.ingested + res.rejected
     assert sorted(kinds.values()) == ["empty_instruction", "filtered_language", "filtered_language",

@@ -36,7 +36,8 @@ def test_progress_bins_place_chunks_by_their_middle():
     traj = [{"source": "s", "split": "train", "actions": [1] * 10, "num_frames": 11}]
     chunks = [{"episode_id": "e", "task": "vln", "num_actions": 10, "chunks": [
         {"start_step": 0, "num_atomic": 2, "sub_actions": [{"action": 1, "count": 2}]},
-        {"start_step": 2, "num_atomic": 8, "sub_actions": [{"action": 1, "count": 3}] * 2 + [{"action": 1, "count": 2}]}]}]
+        {"start_step": 2, "num_atomic": 8,
+         "sub_actions": [{"action": 1, "count": 3}] * 2 + [{"action": 1, "count": 2}]}]}]
     s = shard_stats(traj, chunks)
     assert s["progress"]["vln"][0][1] == 1 and s["progress"]["vln"][0][6] == 1
     assert s["atomic"]["vln"] == Counter({2: 1, 8: 1})

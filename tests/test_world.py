@@ -1,8 +1,8 @@
 import math
 
 import cv2
-import pytest
 import numpy as np
+import pytest
 
 from navida_data.actions import Pose
 from navida_data.world.floorplan import generate_floorplan

@@ -8,11 +8,10 @@ from typing import Annotated
 import typer
 
 from navida_data.cli.options import MaxEpisodes, MaxRejectFraction, OutDir, Overwrite, Seed, Strict, Workers
-from navida_data.sources.base import DEFAULT_MAX_PIXELS
-from navida_data.sources.frames import FrameCheck
 from navida_data.cli.render import console, kv_table
 from navida_data.ingest import IngestConfig, IngestResult, run_ingest
-from navida_data.sources.base import Source
+from navida_data.sources.base import DEFAULT_MAX_PIXELS, Source
+from navida_data.sources.frames import FrameCheck
 
 app = typer.Typer(help="Turn trajectories into a dataset directory (trajectories + frames).",
                   no_args_is_help=True)

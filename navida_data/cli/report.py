@@ -56,11 +56,24 @@ def stats(dataset: DatasetDir,
 
 def validate(dataset: DatasetDir,
              no_hashes: Annotated[bool, typer.Option("--no-hashes", help="Skip the sha256 check of files.")] = False,
-             tolerance: Annotated[float, typer.Option("--tolerance", help="Replay tolerance in metres (on the floor).")] = 0.5) -> None:
+             tolerance: Annotated[float, typer.Option("--tolerance",
+                                                      help="Replay tolerance in metres (on the floor).")] = 0.5,
+             as_json: Annotated[bool, typer.Option("--json", help="Print the full report, with the replay "
+                                                   "deviation of every episode, as JSON.")] = False) -> None:
     """Check schemas, hashes and invariants; replay episodes that carry ground truth."""
-    from navida_data.validate import MAX_LISTED, validate as run
+    from dataclasses import asdict
+
+    from navida_data.validate import MAX_LISTED
+    from navida_data.validate import validate as run
 
     rep = run(dataset, hashes=not no_hashes, replay_tolerance_m=tolerance)
+    if as_json:
+        typer.echo(json.dumps({"ok": rep.ok, "checked": dict(rep.checked),
+                               "problems": [asdict(p) for p in rep.problems],
+                               "replay": rep.replay}, indent=2))
+        if not rep.ok:
+            raise typer.Exit(1)
+        return
     t = Table(title=f"validate {dataset}", title_justify="left")
     for c in ("check", "items", "problems"):
         t.add_column(c, justify="right" if c != "check" else "left")
@@ -91,7 +104,8 @@ def inspect(dataset: DatasetDir,
     from navida_data.inspect_sample import contact_sheet
 
     row = contact_sheet(dataset, sample, out)
-    console.print(kv_table(row["sample_id"], {"target": row["target_text"], "frames": [r["step"] for r in row["frames"]],
+    console.print(kv_table(row["sample_id"], {"target": row["target_text"],
+                                              "frames": [r["step"] for r in row["frames"]],
                                               "written": str(out)}))
 
 

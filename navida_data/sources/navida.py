@@ -121,7 +121,8 @@ class NavidaSource:
         units = Units()
         row = {"episode_id": task.row_id, "source": f"navida/{self.cfg.dataset_name}", "split": "train",
                "scene_id": "", "trajectory_id": task.trajectory,
-               "source_episode_ids": [i["instruction_id"] for i in instructions], "instructions": instructions, "actions": actions,
+               "source_episode_ids": [i["instruction_id"] for i in instructions], "instructions": instructions,
+               "actions": actions,
                "poses": None, "timestamps_ns": None, "forward_m": units.forward_m, "turn_deg": units.turn_deg,
                "num_frames": len(frames), "info": None}
         return Loaded(Episode(row, frames, origin=first.file), rejects, len(lines))

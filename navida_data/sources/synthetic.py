@@ -43,8 +43,8 @@ class SyntheticConfig:
             raise ConfigError("episodes_per_scene and instructions_per_episode must be >= 1")
 
 
-def _rng(*key: object) -> np.random.Generator:
-    return np.random.Generator(np.random.PCG64(stable_seed(int(key[0]), "synthetic", "/".join(map(str, key[1:])))))
+def _rng(seed: int, *key: object) -> np.random.Generator:
+    return np.random.Generator(np.random.PCG64(stable_seed(seed, "synthetic", "/".join(map(str, key)))))
 
 
 @lru_cache(maxsize=4)

@@ -184,7 +184,7 @@ class VLNCESource:
         names = {p.name for p in d.iterdir()}
         if any(JANUS_FRAME.fullmatch(n) for n in names):
             found = list_numbered(d, JANUS_FRAME, first.file, first.episode_id)
-            for (n, p, m), k in zip(found, range(len(found))):
+            for k, (_, p, m) in enumerate(found):
                 want = actions[k] if k < len(actions) else None
                 got = JANUS_ACTIONS[m.group(2)]
                 if want is not None and got != want:

@@ -98,7 +98,7 @@ def test_ingest_commands_for_each_layout(tmp_path):
     assert "missing_frames" in res.output and "input_episodes" in res.output
     out = ok("ingest", "navida", "--annotations", ann, "--images", images, "--out", tmp_path / "dn",
              "--max-reject-fraction", 0.5, "--workers", 1)
-    assert "rejected input episodes by reason" in out
+    assert "missing_frames" in out and "ingested" in out
     ann, root = write_streamvln(tmp_path / "s", [streamvln_entry(0, "v", [1, 2])], {"v": 3})
     out = ok("ingest", "streamvln", "--annotations", ann, "--root", root, "--out", tmp_path / "ds", "--workers", 1)
     assert "ingested" in out

@@ -177,3 +177,45 @@ def group_tasks(items: Iterator[tuple[str, str, Any, Any] | InputError]) -> list
         where[key] = len(out)
         out.append(Group(traj if k == 0 else f"{traj}#{k}", traj, (payload,)))
     return out
+
+
+class PlannedSource:
+    """Base of the file-based sources: a planning pass over the annotations (in the main process)
+    groups input episodes into tasks; ``load_group`` (on a worker) reads one group's frames.
+
+    Subclasses set ``name`` and implement ``_plan``, ``load_group``, ``config`` and
+    ``fingerprints``. The plan is not pickled with the source, so each task sent to a worker
+    stays small.
+    """
+
+    name = "planned"
+
+    def __init__(self) -> None:
+        self._tasks: list[Group | Reject] | None = None
+
+    def _plan(self) -> Iterator[tuple[str, str, Any, Any] | InputError]:
+        raise NotImplementedError
+
+    def load_group(self, task: Group) -> Loaded:
+        raise NotImplementedError
+
+    def tasks(self) -> list[Group | Reject]:
+        if self._tasks is None:
+            self._tasks = group_tasks(self._plan())
+        return self._tasks
+
+    def count(self) -> int:
+        return len(self.tasks())
+
+    def iter_tasks(self) -> Iterator[Group | Reject]:
+        return iter(self.tasks())
+
+    def load(self, task: Group | Reject) -> Loaded:
+        if isinstance(task, Reject):
+            return Loaded(None, [task.error], 1)
+        return self.load_group(task)
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        state["_tasks"] = None
+        return state

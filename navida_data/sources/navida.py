@@ -16,7 +16,7 @@ from typing import Any
 
 from navida_data.actions import Units
 from navida_data.errors import ConfigError, InputError
-from navida_data.sources.base import Episode, Group, Loaded, Reject, fingerprint_file, group_tasks
+from navida_data.sources.base import Episode, Group, Loaded, PlannedSource, fingerprint_file
 from navida_data.sources.frames import FrameCheck, fit_frames, list_numbered, read_frames, safe_dir
 from navida_data.sources.records import check_actions, check_text, iter_jsonl, require
 
@@ -50,12 +50,12 @@ class NavidaConfig:
             raise ConfigError(f"--images {self.images}: no such directory")
 
 
-class NavidaSource:
+class NavidaSource(PlannedSource):
     name = "navida"
 
     def __init__(self, cfg: NavidaConfig) -> None:
+        super().__init__()
         self.cfg = cfg
-        self._tasks: list[Group | Reject] | None = None
 
     def config(self) -> dict[str, Any]:
         return {"source": self.name, "annotations": str(self.cfg.annotations), "images": str(self.cfg.images),
@@ -81,20 +81,7 @@ class NavidaSource:
             yield eid, str(rec["video_id"]), sig, Line(file, no, eid, str(rec["video_id"]), rec["instruction"],
                                                        rec["actions"])
 
-    def tasks(self) -> list[Group | Reject]:
-        if self._tasks is None:
-            self._tasks = group_tasks(self._plan())
-        return self._tasks
-
-    def count(self) -> int:
-        return len(self.tasks())
-
-    def iter_tasks(self) -> Iterator[Group | Reject]:
-        return iter(self.tasks())
-
-    def load(self, task: Group | Reject) -> Loaded:
-        if isinstance(task, Reject):
-            return Loaded(None, [task.error], 1)
+    def load_group(self, task: Group) -> Loaded:
         lines: list[Line] = list(task.entries)
         first = lines[0]
         rejects: list[InputError] = []

@@ -17,7 +17,7 @@ from typing import Any
 
 from navida_data.actions import Action, Units
 from navida_data.errors import ConfigError, InputError
-from navida_data.sources.base import Episode, Group, Loaded, Reject, fingerprint_file, group_tasks
+from navida_data.sources.base import Episode, Group, Loaded, PlannedSource, fingerprint_file
 from navida_data.sources.frames import FrameCheck, fit_frames, list_numbered, read_frames, safe_dir
 from navida_data.sources.records import check_actions, check_text, load_json, require
 
@@ -69,12 +69,12 @@ def convert_actions(raw: Any, file: str, episode: str) -> list[int]:
     return check_actions(rest + [int(Action.STOP)], file, episode)
 
 
-class StreamVLNSource:
+class StreamVLNSource(PlannedSource):
     name = "streamvln"
 
     def __init__(self, cfg: StreamVLNConfig) -> None:
+        super().__init__()
         self.cfg = cfg
-        self._tasks: list[Group | Reject] | None = None
 
     def config(self) -> dict[str, Any]:
         return {"source": self.name, "annotations": str(self.cfg.annotations), "root": str(self.cfg.root),
@@ -101,20 +101,7 @@ class StreamVLNSource:
             sig = tuple(rec["actions"]) if isinstance(rec["actions"], list) else repr(rec["actions"])
             yield e.episode_id, str(rec["video"]), sig, e
 
-    def tasks(self) -> list[Group | Reject]:
-        if self._tasks is None:
-            self._tasks = group_tasks(self._plan())
-        return self._tasks
-
-    def count(self) -> int:
-        return len(self.tasks())
-
-    def iter_tasks(self) -> Iterator[Group | Reject]:
-        return iter(self.tasks())
-
-    def load(self, task: Group | Reject) -> Loaded:
-        if isinstance(task, Reject):
-            return Loaded(None, [task.error], 1)
+    def load_group(self, task: Group) -> Loaded:
         entries: list[Entry] = list(task.entries)
         first = entries[0]
         file, eid = first.file, first.episode_id

@@ -23,7 +23,7 @@ from typing import Any
 
 from navida_data.actions import Pose, Units, rollout, yaw_from_quaternion
 from navida_data.errors import ConfigError, InputError
-from navida_data.sources.base import Episode, Frame, Group, Loaded, Reject, fingerprint_file, group_tasks
+from navida_data.sources.base import Episode, Frame, Group, Loaded, PlannedSource, fingerprint_file
 from navida_data.sources.frames import FrameCheck, fit_frames, list_numbered, read_frames, safe_dir
 from navida_data.sources.records import check_actions, check_text, load_json
 
@@ -84,12 +84,12 @@ class VLNCEConfig:
         return name
 
 
-class VLNCESource:
+class VLNCESource(PlannedSource):
     name = "vlnce"
 
     def __init__(self, cfg: VLNCEConfig) -> None:
+        super().__init__()
         self.cfg = cfg
-        self._tasks: list[Group | Reject] | None = None
 
     def config(self) -> dict[str, Any]:
         c = self.cfg
@@ -139,17 +139,6 @@ class VLNCESource:
                    tuple(ep["start_position"]), tuple(ep["start_rotation"]))
             yield eid, f"{self.cfg.split}-traj{ep['trajectory_id']}", sig, item
 
-    def tasks(self) -> list[Group | Reject]:
-        if self._tasks is None:
-            self._tasks = group_tasks(self._plan())
-        return self._tasks
-
-    def count(self) -> int:
-        return len(self.tasks())
-
-    def iter_tasks(self) -> Iterator[Group | Reject]:
-        return iter(self.tasks())
-
     def _check_gt(self, ep: VLNCEEpisode) -> list[int]:
         gt_file = str(self.cfg.gt)
         if ep.gt is None:
@@ -195,9 +184,7 @@ class VLNCESource:
         frames = read_frames([p for _, p, _ in found], root, first.file, first.episode_id, self.cfg.check)
         return fit_frames(frames, len(actions), first.file, first.episode_id, str(d))
 
-    def load(self, task: Group | Reject) -> Loaded:
-        if isinstance(task, Reject):
-            return Loaded(None, [task.error], 1)
+    def load_group(self, task: Group) -> Loaded:
         eps: list[VLNCEEpisode] = list(task.entries)
         units = Units(self.cfg.forward_m, self.cfg.turn_deg)
         rejects: list[InputError] = []

@@ -11,9 +11,12 @@ from __future__ import annotations
 
 import json
 from collections import Counter
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import pyarrow.parquet as pq
 
 from navida_data import layout
 from navida_data.actions import VALID_ACTIONS, Action, Units
@@ -21,7 +24,8 @@ from navida_data.errors import DatasetError, NavidaError
 from navida_data.grammar import Style, SubAction, render
 from navida_data.manifest import load_manifest, require_stage, shard_ids
 from navida_data.samples.vln import history_steps
-from navida_data.shards import read_table, sha256_file, shard_files, table_schema_name
+from navida_data.schemas import check_schema
+from navida_data.shards import iter_batches, read_table, sha256_file, shard_files, table_schema_name
 from navida_data.sources.base import image_header
 
 MAX_LISTED = 20
@@ -73,7 +77,7 @@ def _check_files(root: Path, m: dict[str, Any], rep: Report, hashes: bool) -> No
 
 def _read(root: Path, table: str, shard: int, rep: Report) -> list[dict[str, Any]] | None:
     rows: list[dict[str, Any]] = []
-    cols = ["episode_id", "step", "image", "width", "height"] if table == "frames" else None
+    cols = None
     files = shard_files(root, table, shard)
     if not files:
         rep.add("schema", f"{table}/shard-{shard:05d}", None, "shard file is missing")
@@ -147,10 +151,11 @@ def validate(root: Path, hashes: bool = True, replay_tolerance_m: float = REPLAY
                 rep.replay.append(res)
                 if not res["ok"]:
                     rep.add("replay", where, eid, res["message"])
-        frames = _read(root, "frames", k, rep) if any(r["num_frames"] for r in traj) else []
         have: dict[str, int] = {}
-        if frames is not None:
-            _check_frames(frames, episodes, rep, where, have)
+        if any(r["num_frames"] for r in traj):
+            frames = _iter_frames(root, k, rep)
+            if frames is not None:
+                _check_frames(frames, episodes, rep, where, have)
         if chunk_cfg is not None:
             chunks = _read(root, "chunks", k, rep)
             if chunks is not None:
@@ -170,7 +175,29 @@ def validate(root: Path, hashes: bool = True, replay_tolerance_m: float = REPLAY
     return rep
 
 
-def _check_frames(frames: list[dict[str, Any]], episodes: dict[str, dict[str, Any]], rep: Report, where: str,
+def _iter_frames(root: Path, shard: int, rep: Report) -> Iterator[dict[str, Any]] | None:
+    """The frames of one shard as rows, streamed in batches (a shard may hold 500 MB of images)."""
+    files = shard_files(root, "frames", shard)
+    if not files:
+        rep.add("schema", f"frames/shard-{shard:05d}", None, "shard file is missing")
+        return None
+    for p in files:
+        rep.checked["schema"] += 1
+        try:
+            check_schema(pq.read_schema(p), "frames", str(p.relative_to(root)))
+        except NavidaError as e:
+            rep.add("schema", str(p.relative_to(root)), None, str(e))
+            return None
+
+    def rows() -> Iterator[dict[str, Any]]:
+        for p in files:
+            for batch in iter_batches(p, "frames", 512, ["episode_id", "step", "image", "width", "height"]):
+                yield from batch.to_pylist()
+
+    return rows()
+
+
+def _check_frames(frames: Iterable[dict[str, Any]], episodes: dict[str, dict[str, Any]], rep: Report, where: str,
                   have: dict[str, int]) -> None:
     order: list[str] = []
     for f in frames:

@@ -68,6 +68,16 @@ def test_errors_are_one_line_and_exit_1(tmp_path):
     assert res.returncode == 1 and "Traceback" in res.stderr
 
 
+def test_usage_and_os_errors_are_one_line(tmp_path):
+    res = subprocess.run([sys.executable, "-m", "navida_data", "chunk"], capture_output=True, text=True)
+    assert res.returncode == 2 and "Missing argument" in res.stderr and "Traceback" not in res.stderr
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    res = subprocess.run([sys.executable, "-m", "navida_data", "ingest", "synthetic", "--episodes", "1",
+                          "--out", str(blocker / "d")], capture_output=True, text=True)
+    assert res.returncode == 1 and res.stderr.startswith("navida-data: error:") and "Traceback" not in res.stderr
+
+
 def test_version():
     assert "navida-data" in ok("--version")
 

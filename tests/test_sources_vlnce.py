@@ -118,6 +118,8 @@ def test_frames_from_navida_or_janusvln_directories(tmp_path, style):
     assert ids["counts"]["samples"] == n_ids  # once per trajectory
     assert vln["counts"]["samples"] == 3 * n_vln  # once per instruction
     assert validate(out).ok
+    s = collect(out)
+    assert s["episodes"] == {"vlnce/val_seen": 2} and s["samples"] == {"ids": n_ids, "vln": 3 * n_vln}
 
 
 def test_janusvln_names_that_disagree_with_gt_reject_the_trajectory(tmp_path):

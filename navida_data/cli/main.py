@@ -37,21 +37,17 @@ def _root(version: bool = typer.Option(False, "--version", callback=_version, is
 
 
 def main() -> None:
-    """Entry point: a NavidaError is one line on stderr and exit 1 (NAVIDA_DEBUG=1 for the traceback)."""
+    """Entry point: a NavidaError (or an OS error such as a full disk) is one line on stderr and
+    exit 1; usage errors are Typer's. ``NAVIDA_DEBUG=1`` shows the traceback."""
     from navida_data.errors import NavidaError
 
     try:
-        app(standalone_mode=False)
-    except NavidaError as e:
+        app()
+    except (NavidaError, OSError) as e:
         if os.environ.get("NAVIDA_DEBUG"):
             raise
         print(f"navida-data: error: {e}", file=sys.stderr)
         sys.exit(1)
-    except typer.Exit as e:
-        sys.exit(e.exit_code)
-    except typer.Abort:
-        print("navida-data: aborted", file=sys.stderr)
-        sys.exit(130)
     except KeyboardInterrupt:
         print("navida-data: interrupted; run the same command again to resume", file=sys.stderr)
         sys.exit(130)

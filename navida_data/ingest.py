@@ -199,9 +199,13 @@ def run_ingest(source: Source, root: Path, cfg: IngestConfig, overwrite: bool = 
             ep = res.episode
             rejects = list(res.rejects)
             if ep is not None and ep.episode_id in seen:
-                rejects.append(InputError(ep.origin or source.name, f"duplicate episode id {ep.episode_id!r}",
-                                          ep.episode_id, kind="duplicate"))
+                rejects += [InputError(ep.origin or source.name, f"duplicate episode id {ep.episode_id!r}", sid,
+                                       kind="duplicate") for sid in ep.row["source_episode_ids"]]
                 ep = None
+            kept = len(ep.row["source_episode_ids"]) if ep is not None else 0
+            if kept + len(rejects) != res.entries:  # pragma: no cover - a source bug, never bad input
+                raise NavidaError(f"source {source.name} accounted for {kept} + {len(rejects)} of {res.entries} "
+                                  f"input episodes in task {n_input}")
             if rejects and cfg.strict:
                 raise rejects[0]
             if ep is not None:
@@ -210,9 +214,9 @@ def run_ingest(source: Source, root: Path, cfg: IngestConfig, overwrite: bool = 
                     state = _ShardState(root, len(records), n_input, cfg.writer)
                 seen.add(ep.episode_id)
                 state.add(ep)
-                state.entries += res.entries - len(rejects)
+                state.entries += kept
             state.rejects.extend({"input_index": n_input, **e.to_record()} for e in rejects)
-            state.input_entries += res.entries if ep is not None else max(res.entries, len(rejects))
+            state.input_entries += res.entries
             n_input += 1
             state.input_end = n_input
     except BaseException:

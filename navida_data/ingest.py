@@ -71,7 +71,7 @@ class IngestResult:
     rejects: list[dict[str, Any]]
     reason_counts: dict[str, int]
     resumed_shards: int = 0
-    frameless: int = 0
+    trajectories_without_frames: int = 0
 
 
 def _key(source: Source, cfg: IngestConfig) -> str:
@@ -254,7 +254,7 @@ def _finish(root: Path, source: Source, cfg: IngestConfig, key: str, records: li
         "counts": {"input_episodes": n_input, "ingested": ingested, "rejected": len(rejects),
                    "trajectories": sum(len(r["episodes"]) for r in records),
                    "annotated_with_frames": n_input - reasons.get("missing_frames", 0) if frames_expected else 0,
-                   "frames": result.frames, "trajectories_without_frames": result.frameless,
+                   "frames": result.frames, "trajectories_without_frames": result.trajectories_without_frames,
                    "rejects_by_kind": dict(sorted(reasons.items()))},
         "files": {t: [f for rec in records for f in rec["files"][t]] for t in layout.STAGE_TABLES["ingest"]},
     }}

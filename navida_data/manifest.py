@@ -58,7 +58,8 @@ def shard_ids(m: dict[str, Any]) -> list[int]:
     return list(range(int(m["stages"]["ingest"]["num_shards"])))
 
 
-CARD_CONFIGS = (("ids", "ids"), ("vln", "vln"), ("trajectories", "ingest"), ("chunks", "chunk"))
+CARD_CONFIGS = (("ids", "ids"), ("vln", "vln"), ("trajectories", "ingest"), ("frames", "ingest"),
+                ("chunks", "chunk"))
 
 
 def _schema_name(m: dict[str, Any], table: str) -> str:

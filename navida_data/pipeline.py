@@ -2,7 +2,8 @@
 
 Sections: ``[ingest]`` (``source`` plus the source's options, ``[ingest.shards]`` sizes,
 ``max_reject_fraction``, ``strict``), ``[chunk]`` (HPAC), ``[ids]`` and ``[vln]`` (samples;
-leave a section out to skip that stage) and ``[engine]`` (``workers``).
+leave a section out to skip that stage) and ``[engine]`` (``workers``). Relative input paths are
+relative to the pipeline file.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ def _take(cls: type, section: dict[str, Any], where: str) -> Any:
         raise ConfigError(f"{where}: {e}") from e
 
 
-def make_source(spec: dict[str, Any], where: str) -> Source:
+def make_source(spec: dict[str, Any], where: str, base: Path = Path(".")) -> Source:
     spec = dict(spec)
     kind = spec.pop("source", None)
     if kind == "synthetic":
@@ -52,7 +53,7 @@ def make_source(spec: dict[str, Any], where: str) -> Source:
         return SyntheticSource(_take(SyntheticConfig, spec, where))
     from navida_data.sources import registry
 
-    return registry.make(kind, spec, where)
+    return registry.make(kind, spec, where, base)
 
 
 def load_pipeline(path: Path) -> Pipeline:
@@ -72,7 +73,7 @@ def load_pipeline(path: Path) -> Pipeline:
     workers = int(doc.get("engine", {}).get("workers", 0))
     ingest = IngestConfig(workers=workers, writer=writer, **icfg,
                           **({"max_episodes": max_episodes} if max_episodes else {}))
-    source = make_source(ing, f"{path} [ingest]")
+    source = make_source(ing, f"{path} [ingest]", path.parent)
     chunk = _take(HPACConfig, doc["chunk"], f"{path} [chunk]")
 
     def samples(name: str, cls: type) -> Any:

@@ -27,3 +27,23 @@ def test_unknown_keys_and_sources_are_named(tmp_path):
         load_pipeline(p)
     with pytest.raises(ConfigError, match="no such pipeline"):
         load_pipeline(tmp_path / "missing.toml")
+
+
+def test_vlnce_pipeline_resolves_paths_relative_to_the_file(tmp_path):
+    from pathlib import Path
+
+    from navida_data.sources.vlnce import VLNCESource
+    from tests.conftest import R2R_VAL_SEEN
+
+    if not R2R_VAL_SEEN.exists():
+        pytest.skip("shared R2R-CE data not present")
+    p = tmp_path / "sub" / "p.toml"
+    p.parent.mkdir()
+    (tmp_path / "data").symlink_to(R2R_VAL_SEEN)
+    p.write_text('[ingest]\nsource = "vlnce"\nepisodes = "../data/val_seen.json.gz"\n'
+                 'gt = "../data/val_seen_gt.json.gz"\nlanguages = ["en-US"]\n[chunk]\n')
+    pl = load_pipeline(p)
+    assert isinstance(pl.source, VLNCESource) and pl.source.cfg.languages == ("en-US",)
+    assert pl.source.cfg.episodes.resolve() == (R2R_VAL_SEEN / "val_seen.json.gz").resolve()
+    assert pl.ids is None and pl.vln is None
+    assert Path(__file__).resolve().parents[1].joinpath("pipelines", "r2r_val_seen.toml").exists()

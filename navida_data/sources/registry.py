@@ -13,8 +13,10 @@ KNOWN = ("synthetic", "navida", "streamvln", "vlnce")
 PATHS = {"annotations", "images", "root", "episodes", "gt", "frames"}
 
 
-def make(kind: str | None, spec: dict[str, Any], where: str) -> Source:
-    spec = {k: (Path(v) if k in PATHS and v is not None else v) for k, v in spec.items()}
+def make(kind: str | None, spec: dict[str, Any], where: str, base: Path = Path(".")) -> Source:
+    """Build a source from a pipeline's ``[ingest]`` table; relative paths are relative to ``base``
+    (the pipeline file's directory)."""
+    spec = {k: (base / Path(v) if k in PATHS and v is not None else v) for k, v in spec.items()}
     check = FrameCheck(int(spec.pop("max_pixels", DEFAULT_MAX_PIXELS)), bool(spec.pop("verify_images", True)))
     try:
         if kind == "navida":

@@ -22,7 +22,9 @@ COLOURS: dict[str, tuple[int, int, int]] = {
     "red": (178, 48, 44), "blue": (52, 88, 170), "green": (56, 140, 70), "yellow": (214, 182, 52),
     "orange": (222, 120, 40), "purple": (118, 62, 150), "pink": (220, 130, 160), "teal": (40, 140, 140),
     "white": (226, 226, 218), "brown": (120, 80, 50), "grey": (128, 128, 128), "black": (40, 40, 44),
+    "beige": (196, 178, 140), "cream": (232, 222, 190),
 }
+CORRIDOR_COLOURS = ["grey", "beige", "cream"]
 ROOM_COLOURS = ["red", "blue", "green", "yellow", "orange", "purple", "pink", "teal", "white", "brown"]
 WALL_TEXTURES = ("plain", "stripes", "bricks", "panels", "tiles")
 LANDMARK_OBJECTS = ("bookshelf", "cabinet", "pillar", "fridge", "locker", "wardrobe")
@@ -181,25 +183,35 @@ def generate_floorplan(rng: np.random.Generator, n_landmarks: int | None = None)
         rooms_of[rr, cc] = min(nb) if nb else -1
 
     colours = list(rng.permutation(ROOM_COLOURS))
-    rooms: list[Room] = []
+    corridor_of = []
     for i in range(n):
         cells = np.argwhere(labels == i)
         r0, c0 = cells.min(0)
         r1, c1 = cells.max(0) + 1
-        is_corr = any(abs(r0 - a) <= 0 and abs(c0 - b) <= 0 for a, b, _, _ in corridors) or \
-            min(r1 - r0, c1 - c0) <= CORRIDOR_CELLS
-        colour = "grey" if is_corr else str(colours[i % len(colours)])
-        texture = "tiles" if is_corr else str(WALL_TEXTURES[int(rng.integers(len(WALL_TEXTURES)))])
-        name = "the hallway" if is_corr else f"the {colour} room"
+        corridor_of.append(any(r0 == a and c0 == b for a, b, _, _ in corridors)
+                           or min(r1 - r0, c1 - c0) <= CORRIDOR_CELLS)
+    several_corridors = sum(corridor_of) > 1
+    rooms: list[Room] = []
+    k_corr = 0
+    for i in range(n):
+        if corridor_of[i]:
+            colour = CORRIDOR_COLOURS[k_corr % len(CORRIDOR_COLOURS)]
+            k_corr += 1
+            name = f"the {colour} hallway" if several_corridors else "the hallway"
+            texture = "tiles"
+        else:
+            colour = str(colours[i % len(colours)])
+            name = f"the {colour} room"
+            texture = str(WALL_TEXTURES[int(rng.integers(len(WALL_TEXTURES)))])
         floor = FLOOR_COLOURS[int(rng.integers(len(FLOOR_COLOURS)))]
-        rooms.append(Room(name, colour, texture, floor, bool(is_corr)))
-    # disambiguate repeated names
+        rooms.append(Room(name, colour, texture, floor, corridor_of[i]))
+    # disambiguate repeated names ("the red room 2")
     seen: dict[str, int] = {}
     for i, room in enumerate(rooms):
         seen[room.name] = seen.get(room.name, 0) + 1
-        if seen[room.name] > 1 and not room.is_corridor:
-            rooms[i] = Room(room.name.replace(" room", f" room {seen[room.name]}"), room.colour,
-                            room.texture, room.floor, room.is_corridor)
+        if seen[room.name] > 1:
+            rooms[i] = Room(f"{room.name} {seen[room.name]}", room.colour, room.texture, room.floor,
+                            room.is_corridor)
 
     landmarks = _place_landmarks(rng, grid, rooms_of, rooms, doors,
                                  n_landmarks if n_landmarks is not None else int(rng.integers(4, 8)))

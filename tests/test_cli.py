@@ -37,18 +37,18 @@ def test_end_to_end_and_load_with_datasets(tmp_path):
     assert ids[0]["target_text"].split(", ")[0].split()[0] in ("forward", "turn", "stop")
 
 
-def _build(tmp_path, name, seed):
+def _build(tmp_path, name, seed, workers=2):
     p = tmp_path / f"{name}.toml"
     p.write_text(f'[ingest]\nsource = "synthetic"\nepisodes = 5\nseed = {seed}\nepisodes_per_scene = 5\n'
                  f'[ingest.shards]\nmax_episodes = 2\n[chunk]\nseed = {seed}\n[ids]\n[vln]\nhistory = 8\n'
-                 f'[engine]\nworkers = 2\n')
+                 f'[engine]\nworkers = {workers}\n')
     out = tmp_path / name
     ok("build", p, "--out", out)
     return out
 
 
 def test_builds_are_byte_identical_and_seeds_matter(tmp_path):
-    a, b = _build(tmp_path, "a", 1), _build(tmp_path, "b", 1)
+    a, b = _build(tmp_path, "a", 1, workers=1), _build(tmp_path, "b", 1, workers=2)
     ta = tree(a)
     assert ta == tree(b)
     assert sum(k.startswith("ids/") for k in ta) == 3

@@ -19,7 +19,7 @@ from typing import Any
 from navida_data import layout
 from navida_data.engine import default_workers, ordered_map, tracked
 from navida_data.manifest import load_manifest, require_stage, save_manifest, shard_ids
-from navida_data.shards import FileRecord, remove_stale_tmp, write_json_atomic
+from navida_data.shards import FileRecord, remove_shard_files, remove_stale_tmp, write_json_atomic
 
 ShardFn = Callable[[Path, int, Any], tuple[dict[str, list[FileRecord]], dict[str, int]]]
 UPSTREAM = {"chunk": ("ingest",), "ids": ("ingest", "chunk"), "vln": ("ingest", "chunk")}
@@ -37,6 +37,8 @@ class _Job:
 
 
 def _run_job(job: _Job) -> dict[str, Any]:
+    for t in layout.STAGE_TABLES[job.stage]:  # parts an interrupted run left behind
+        remove_shard_files(job.root, t, job.shard)
     files, counts = job.fn(job.root, job.shard, job.params)
     rec = {"key": job.key, "shard": job.shard, "counts": counts,
            "files": {t: [f.to_dict() for f in fs] for t, fs in files.items()}}

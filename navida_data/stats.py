@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from navida_data.actions import Action
+from navida_data.engine import tracked
 from navida_data.manifest import load_manifest, require_stage, shard_ids
 from navida_data.shards import read_shard
 
@@ -74,7 +75,8 @@ def collect(root: Path) -> dict[str, Any]:
     require_stage(m, root, "ingest", "navida-data ingest ...")
     require_stage(m, root, "chunk", f"navida-data chunk {root}")
     total: dict[str, Any] | None = None
-    for k in shard_ids(m):
+    shards = shard_ids(m)
+    for k in tracked(shards, "stats", len(shards)):
         traj = read_shard(root, "trajectories", k, columns=["source", "split", "actions", "num_frames"]).to_pylist()
         chunks = read_shard(root, "chunks", k).to_pylist()
         s = shard_stats(traj, chunks)

@@ -20,6 +20,7 @@ import pyarrow.parquet as pq
 
 from navida_data import layout
 from navida_data.actions import VALID_ACTIONS, Action, Units
+from navida_data.engine import tracked
 from navida_data.errors import DatasetError, NavidaError
 from navida_data.grammar import Style, SubAction, render
 from navida_data.manifest import load_manifest, require_stage, shard_ids
@@ -120,7 +121,8 @@ def validate(root: Path, hashes: bool = True, replay_tolerance_m: float = REPLAY
                 f"{counts['rejected']} (rejects.jsonl has {n_rejects} lines)")
     seen: set[str] = set()
     n_episodes = n_entries = 0
-    for k in shard_ids(m):
+    shards = shard_ids(m)
+    for k in tracked(shards, "validate", len(shards)):
         where = f"shard {k}"
         traj = _read(root, "trajectories", k, rep)
         if traj is None:

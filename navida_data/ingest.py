@@ -24,7 +24,6 @@ from navida_data.errors import ConfigError, DatasetError, InputError, NavidaErro
 from navida_data.manifest import load_manifest, save_manifest
 from navida_data.schemas import to_table
 from navida_data.shards import (
-    FileRecord,
     ShardWriter,
     WriterConfig,
     remove_shard_files,
@@ -267,6 +266,3 @@ def _finish(root: Path, source: Source, cfg: IngestConfig, key: str, records: li
         raise TooManyRejects(len(counted), n_input, cfg.max_reject_fraction, str(root / layout.REJECTS))
     return result
 
-
-def file_records(m: dict[str, Any], stage: str, table: str) -> list[FileRecord]:
-    return [FileRecord(**f) for f in m["stages"][stage]["files"][table]]

@@ -78,7 +78,6 @@ def _check_files(root: Path, m: dict[str, Any], rep: Report, hashes: bool) -> No
 
 def _read(root: Path, table: str, shard: int, rep: Report) -> list[dict[str, Any]] | None:
     rows: list[dict[str, Any]] = []
-    cols = None
     files = shard_files(root, table, shard)
     if not files:
         rep.add("schema", f"{table}/shard-{shard:05d}", None, "shard file is missing")
@@ -90,7 +89,7 @@ def _read(root: Path, table: str, shard: int, rep: Report) -> list[dict[str, Any
             name = table_schema_name(p)
             if name.split("_")[0] != table.split("_")[0]:
                 raise DatasetError(f"{rel}: declares table {name!r}")
-            rows.extend(read_table(p, name, cols).to_pylist())
+            rows.extend(read_table(p, name).to_pylist())
         except NavidaError as e:
             rep.add("schema", rel, None, str(e))
             return None

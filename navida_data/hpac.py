@@ -4,8 +4,9 @@ Walk the atomic actions from index 1 with one uniform draw per action. An action
 current sub-action when it equals the previous action, the draw is <= ``p``, it is not STOP and
 the sub-action holds fewer than ``max_units`` units; otherwise it opens a new sub-action while
 the chunk holds fewer than ``n`` sub-actions, else the chunk closes and the action starts the
-next one. Each (seed, task, episode_id) has its own generator from a stable hash, so chunks never
-depend on processing order or worker count.
+next one. Each (seed, task, record) has its own generator from a stable hash, so chunks never
+depend on processing order, worker count or the input file's name. A record is one instruction of
+one input episode (the release's JSONL line), keyed by its input episode id and instruction index.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Sequence
 from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 
@@ -21,6 +23,13 @@ from navida_data.errors import ConfigError
 from navida_data.grammar import SubAction
 
 TASKS = ("vln", "ids")
+
+
+class IdsPer(StrEnum):
+    """What IDS triplets are made per: each record (the release) or each trajectory (de-duplicated)."""
+
+    record = "record"
+    trajectory = "trajectory"
 
 
 @dataclass(frozen=True)
@@ -32,6 +41,9 @@ class HPACConfig:
     max_units: maximum atomic actions per sub-action (NaVIDA's evaluator caps at 3).
     seed: base seed of the per-episode generators.
     shared_chunking: VLN and IDS use the same chunks (drawn once, under task ``vln``).
+    ids_per: ``record`` (the release: every record is chunked and makes its own IDS triplets) or
+      ``trajectory`` (IDS chunks drawn once per trajectory, for its first record: one set of
+      triplets however many instructions share the path). VLN chunks are always per record.
     """
 
     p: float = 0.7
@@ -39,8 +51,13 @@ class HPACConfig:
     max_units: int = 3
     seed: int = 0
     shared_chunking: bool = False
+    ids_per: IdsPer = IdsPer.record
 
     def __post_init__(self) -> None:
+        try:
+            object.__setattr__(self, "ids_per", IdsPer(self.ids_per))
+        except ValueError:
+            raise ConfigError(f"ids_per must be one of {[v.value for v in IdsPer]}, got {self.ids_per!r}") from None
         if not 0.0 <= self.p <= 1.0:
             raise ConfigError(f"HPAC p must be in [0, 1], got {self.p}")
         if self.n < 1:
@@ -61,14 +78,19 @@ class Chunk:
         return sum(s.count for s in self.sub_actions)
 
 
-def stable_seed(seed: int, task: str, episode_id: str) -> int:
-    """A 64-bit seed from (seed, task, episode_id) that does not depend on Python's ``hash``."""
-    h = hashlib.blake2b(f"{seed}\x1f{task}\x1f{episode_id}".encode(), digest_size=8)
+def stable_seed(seed: int, task: str, key: str) -> int:
+    """A 64-bit seed from (seed, task, key) that does not depend on Python's ``hash``."""
+    h = hashlib.blake2b(f"{seed}\x1f{task}\x1f{key}".encode(), digest_size=8)
     return int.from_bytes(h.digest(), "little")
 
 
-def episode_rng(seed: int, task: str, episode_id: str) -> np.random.Generator:
-    return np.random.Generator(np.random.PCG64(stable_seed(seed, task, episode_id)))
+def record_key(source_episode_id: str, instruction_index: int) -> str:
+    """The generator key of a record: its input episode id and instruction index, nothing else."""
+    return f"{source_episode_id}\x1f{int(instruction_index)}"
+
+
+def episode_rng(seed: int, task: str, key: str) -> np.random.Generator:
+    return np.random.Generator(np.random.PCG64(stable_seed(seed, task, key)))
 
 
 def hpac(actions: Sequence[int], draws: Sequence[float] | np.ndarray, p: float = 0.7, n: int = 3,
@@ -98,10 +120,14 @@ def hpac(actions: Sequence[int], draws: Sequence[float] | np.ndarray, p: float =
     return chunks
 
 
-def chunk_episode(actions: Sequence[int], episode_id: str, task: str, cfg: HPACConfig) -> list[Chunk]:
-    """HPAC chunks of one episode for ``task`` with its own stable generator."""
+def record_draws(n_actions: int, key: str, task: str, cfg: HPACConfig) -> np.ndarray:
+    """The uniform draws HPAC uses for ``task`` on the record ``key`` (see :func:`record_key`)."""
     if task not in TASKS:
         raise ConfigError(f"unknown task {task!r}; expected one of {TASKS}")
-    key = "vln" if cfg.shared_chunking else task
-    draws = episode_rng(cfg.seed, key, episode_id).random(max(len(actions) - 1, 0))
+    return episode_rng(cfg.seed, "vln" if cfg.shared_chunking else task, key).random(max(n_actions - 1, 0))
+
+
+def chunk_episode(actions: Sequence[int], key: str, task: str, cfg: HPACConfig) -> list[Chunk]:
+    """HPAC chunks of one record's actions for ``task`` with the record's own stable generator."""
+    draws = record_draws(len(actions), key, task, cfg)
     return hpac(actions, draws, cfg.p, cfg.n, cfg.max_units)

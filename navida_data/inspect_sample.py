@@ -33,7 +33,7 @@ def find_sample(root: Path, sample_id: str) -> tuple[str, int, dict[str, Any]]:
                 row = read_table(p, name).slice(hit, 1).to_pylist()[0]
                 return t, layout.shard_of(p), row
     raise DatasetError(f"{root}: no sample with id {sample_id!r} (ids look like "
-                       f"'<episode_id>:ids:<chunk>' or '<episode_id>:vln:<instruction>:<chunk>')")
+                       f"'<episode_id>:ids:<record>:<chunk>' or '<episode_id>:vln:<record>:<chunk>')")
 
 
 def _images(root: Path, shard: int, row: dict[str, Any]) -> list[np.ndarray]:

@@ -18,10 +18,13 @@ import pyarrow as pa
 
 from navida_data.errors import SchemaError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+"""v2: records (one instruction of one input episode) in instructions, chunks and samples."""
 
 POSE = pa.struct([("x", pa.float64()), ("y", pa.float64()), ("z", pa.float64()), ("yaw", pa.float64())])
-INSTRUCTION = pa.struct([("text", pa.string()), ("language", pa.string()), ("instruction_id", pa.string())])
+INSTRUCTION = pa.struct([("text", pa.string()), ("language", pa.string()), ("instruction_id", pa.string()),
+                         ("source_episode_id", pa.string()), ("instruction_index", pa.int32())])
+"""One instruction = one annotation record: ``instruction_index`` of input episode ``source_episode_id``."""
 SUB_ACTION = pa.struct([("action", pa.int8()), ("count", pa.int8())])
 FRAME_REF = pa.struct([("episode_id", pa.string()), ("step", pa.int32())])
 HF_IMAGE = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
@@ -61,8 +64,10 @@ FRAMES = pa.schema([
 ])
 
 CHUNKS = pa.schema([
-    _f("episode_id", pa.string()),
+    _f("episode_id", pa.string(), doc="the trajectory row"),
     _f("task", pa.string(), doc="vln or ids"),
+    _f("source_episode_id", pa.string(), doc="the record chunked: its input episode id..."),
+    _f("instruction_index", pa.int32(), doc="...and the index of its instruction in that input episode"),
     _f("num_actions", pa.int32()),
     _f("chunks", pa.list_(CHUNK), doc="HPAC chunks in order; they concatenate to the episode's actions"),
 ])
@@ -84,12 +89,17 @@ _SAMPLE_COMMON = [
     _f("frames", pa.list_(FRAME_REF), doc="the images of the sample, in prompt order"),
 ]
 
-IDS = pa.schema(_SAMPLE_COMMON[:6] + [
+_RECORD = [
+    _f("source_episode_id", pa.string(), doc="the record (input episode id and instruction index) whose "
+       "chunking made the sample"),
+    _f("instruction_index", pa.int32(), doc="index of the record's instruction in its input episode"),
+]
+
+IDS = pa.schema(_SAMPLE_COMMON[:6] + _RECORD + [
     _f("goal_step", pa.int32(), doc="step of the goal frame: start_step + num_atomic"),
 ] + _SAMPLE_COMMON[6:])
 
-VLN = pa.schema(_SAMPLE_COMMON[:6] + [
-    _f("instruction_index", pa.int32()),
+VLN = pa.schema(_SAMPLE_COMMON[:6] + _RECORD + [
     _f("instruction", pa.string()),
     _f("language", pa.string()),
     _f("history_steps", pa.list_(pa.int32()), doc="history frames, ascending, all before start_step"),

@@ -2,7 +2,8 @@
 
 Checks: every file matches its schema and the manifest's sha256; episode ids are unique; actions
 are valid ids; frames are contiguous, in step order, one per action plus one; HPAC chunks
-concatenate to the episode's actions and respect the configured bounds; IDS and VLN targets match
+concatenate to the episode's actions, respect the configured bounds and exist once per record
+chunked; IDS and VLN targets match
 their chunks; VLN history is ascending and before the current step; every frame reference
 resolves. Episodes that carry VLN-CE ground truth are replayed against it (see :mod:`replay`).
 """
@@ -20,6 +21,7 @@ import pyarrow.parquet as pq
 
 from navida_data import layout
 from navida_data.actions import VALID_ACTIONS, Action, Units
+from navida_data.chunking import row_records
 from navida_data.engine import tracked
 from navida_data.errors import DatasetError, NavidaError
 from navida_data.grammar import Style, SubAction, render
@@ -161,7 +163,8 @@ def validate(root: Path, hashes: bool = True, replay_tolerance_m: float = REPLAY
             chunks = _read(root, "chunks", k, rep)
             if chunks is not None:
                 _check_chunks(chunks, episodes, chunk_cfg, rep, where)
-                by = {(c["episode_id"], c["task"]): c["chunks"] for c in chunks}
+                by = {(c["episode_id"], c["task"], c["source_episode_id"], c["instruction_index"]): c["chunks"]
+                      for c in chunks}
                 for task in ("ids", "vln"):
                     if task in m["stages"]:
                         rows = _read(root, task, k, rep)
@@ -226,10 +229,10 @@ def _check_frames(frames: Iterable[dict[str, Any]], episodes: dict[str, dict[str
 
 def _check_chunks(chunks: list[dict[str, Any]], episodes: dict[str, dict[str, Any]], cfg: dict[str, Any],
                   rep: Report, where: str) -> None:
-    tasks: Counter[str] = Counter()
+    rows_of: dict[tuple[str, str], list[tuple[str, int]]] = {}
     for row in chunks:
         eid, task = row["episode_id"], row["task"]
-        tasks[eid] += 1
+        rows_of.setdefault((eid, task), []).append((row["source_episode_id"], row["instruction_index"]))
         rep.checked["chunks"] += 1
         ep = episodes.get(eid)
         if ep is None:
@@ -252,13 +255,19 @@ def _check_chunks(chunks: list[dict[str, Any]], episodes: dict[str, dict[str, An
             flat.extend(a for s in subs for a in [s.action] * s.count)
         if flat != list(ep["actions"]):
             rep.add("chunks", where, eid, f"{task} chunks do not concatenate to the episode's actions")
-    for eid in episodes:
-        if tasks[eid] != 2:
-            rep.add("chunks", where, eid, f"{tasks[eid]} chunk rows (expected one per task: vln, ids)")
+    per_trajectory = cfg.get("ids_per") == "trajectory"
+    for eid, ep in episodes.items():
+        recs = [tuple(r) for r in row_records(ep)]
+        for task in ("vln", "ids"):
+            want = recs[:1] if task == "ids" and per_trajectory else recs
+            have = rows_of.get((eid, task), [])
+            if have != want:
+                rep.add("chunks", where, eid, f"{task} chunk rows are for records {have}, expected one per "
+                        f"record chunked: {want}")
 
 
 def _check_samples(task: str, rows: list[dict[str, Any]], episodes: dict[str, dict[str, Any]],
-                   chunks: dict[tuple[str, str], list[dict[str, Any]]], have: dict[str, int], history: int,
+                   chunks: dict[tuple[str, str, str, int], list[dict[str, Any]]], have: dict[str, int], history: int,
                    rep: Report, where: str) -> None:
     ids_seen: set[str] = set()
     for s in rows:
@@ -268,7 +277,7 @@ def _check_samples(task: str, rows: list[dict[str, Any]], episodes: dict[str, di
             rep.add(task, where, eid, f"duplicate sample id {s['sample_id']}")
         ids_seen.add(s["sample_id"])
         ep = episodes.get(eid)
-        cs = chunks.get((eid, task))
+        cs = chunks.get((eid, task, s["source_episode_id"], s["instruction_index"]))
         if ep is None or cs is None or not 0 <= s["chunk_index"] < len(cs):
             rep.add(task, where, eid, f"sample {s['sample_id']} refers to a missing episode or chunk")
             continue

@@ -1,19 +1,71 @@
 import shutil
 
 import pyarrow.parquet as pq
+import pytest
 
 from navida_data import layout
-from navida_data.chunking import chunk_rows, run_chunk
-from navida_data.hpac import HPACConfig
+from navida_data.chunking import Record, chunk_rows, row_records, run_chunk
+from navida_data.errors import ConfigError
+from navida_data.hpac import HPACConfig, IdsPer, chunk_episode, record_key
 from navida_data.manifest import load_manifest
 from navida_data.shards import shard_files
 from tests.test_ingest import tree
 
 
-def test_chunk_rows_one_per_task():
-    rows = chunk_rows("e", [1, 1, 1, 2, 2, 0], HPACConfig())
+def _ins(src, j, text="go"):
+    return {"text": text, "language": "en", "instruction_id": f"{src}-{j}", "source_episode_id": src,
+            "instruction_index": j}
+
+
+def _row(instructions, actions=(1, 1, 1, 2, 2, 1, 1, 1, 3, 1, 1, 0), eid="t"):
+    return {"episode_id": eid, "source_episode_ids": sorted({i["source_episode_id"] for i in instructions}),
+            "instructions": instructions, "actions": list(actions)}
+
+
+def test_chunk_rows_one_per_task_and_record():
+    rows = chunk_rows(_row([_ins("e", 0)]), HPACConfig())
     assert [r["task"] for r in rows] == ["vln", "ids"]
-    assert all(sum(c["num_atomic"] for c in r["chunks"]) == 6 for r in rows)
+    assert all(sum(c["num_atomic"] for c in r["chunks"]) == 12 for r in rows)
+    assert {(r["source_episode_id"], r["instruction_index"]) for r in rows} == {("e", 0)}
+
+
+def test_records_are_instructions_of_input_episodes():
+    # three R2R-CE episodes over one path; a StreamVLN entry with three instructions; a robot log
+    assert row_records(_row([_ins("a", 0), _ins("b", 0), _ins("c", 0)])) == [("a", 0), ("b", 0), ("c", 0)]
+    assert row_records(_row([_ins("s", 0), _ins("s", 1), _ins("s", 2)])) == [("s", 0), ("s", 1), ("s", 2)]
+    assert row_records({"episode_id": "log", "source_episode_ids": ["log"], "instructions": []}) == [("log", 0)]
+    # instructions written without record fields (older sources): the row and the position
+    assert row_records({"episode_id": "r", "instructions": [{"text": "x"}, {"text": "y"}]}) == [("r", 0), ("r", 1)]
+
+
+def test_each_record_draws_its_own_chunks_and_ids_per_trajectory_draws_once():
+    row = _row([_ins("a", 0), _ins("b", 0), _ins("c", 0)], actions=[1, 1, 2, 2, 1, 1, 3, 3, 1, 1] * 4 + [0])
+    cfg = HPACConfig(seed=3)
+    rows = chunk_rows(row, cfg)
+    for task in ("vln", "ids"):
+        mine = [r for r in rows if r["task"] == task]
+        assert [(r["source_episode_id"], r["instruction_index"]) for r in mine] == [("a", 0), ("b", 0), ("c", 0)]
+        assert len({str(r["chunks"]) for r in mine}) == 3  # independent draws
+        for r in mine:  # seeded by (seed, task, record) only
+            want = chunk_episode(row["actions"], record_key(r["source_episode_id"], 0), task, cfg)
+            assert [c["num_atomic"] for c in r["chunks"]] == [c.num_atomic for c in want]
+    dedup = chunk_rows(row, HPACConfig(seed=3, ids_per="trajectory"))
+    ids = [r for r in dedup if r["task"] == "ids"]
+    assert len(ids) == 1 and ids[0]["source_episode_id"] == "a"
+    assert ids[0]["chunks"] == next(r for r in rows if r["task"] == "ids")["chunks"]  # the first record's
+    assert [r for r in dedup if r["task"] == "vln"] == [r for r in rows if r["task"] == "vln"]
+    shared = chunk_rows(row, HPACConfig(seed=3, shared_chunking=True))
+    assert [r["chunks"] for r in shared if r["task"] == "ids"] == [r["chunks"] for r in shared if r["task"] == "vln"]
+
+
+def test_ids_per_is_validated():
+    assert HPACConfig(ids_per="trajectory").ids_per is IdsPer.trajectory
+    with pytest.raises(ConfigError, match="ids_per must be one of"):
+        HPACConfig(ids_per="episode")
+
+
+def test_record_key_ignores_everything_but_the_record():
+    assert Record("12", 0).key == record_key("12", 0) != record_key("12", 1)
 
 
 def test_rechunking_with_another_seed_changes_chunks_and_clears_samples(synth_dataset, tmp_path):

@@ -28,7 +28,7 @@ def test_end_to_end_and_load_with_datasets(tmp_path):
     s = json.loads(ok("stats", d, "--json", "--plot", tmp_path / "s.png"))
     assert sum(s["episodes"].values()) == 4 and (tmp_path / "s.png").exists()
     assert "atomic actions per chunk" in ok("stats", d)
-    ok("inspect", d, "--sample", "synth-s3-000001:ids:000", "--out", tmp_path / "i.png")
+    ok("inspect", d, "--sample", "synth-s3-000001:ids:00:000", "--out", tmp_path / "i.png")
     ids = datasets.load_dataset(str(d), "ids", split="train")
     vln = datasets.load_dataset(str(d), "vln", split="train")
     assert len(ids) == s["samples"]["ids"] and len(vln) == s["samples"]["vln"]

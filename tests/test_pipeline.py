@@ -47,3 +47,16 @@ def test_vlnce_pipeline_resolves_paths_relative_to_the_file(tmp_path):
     assert pl.source.cfg.episodes.resolve() == (R2R_VAL_SEEN / "val_seen.json.gz").resolve()
     assert pl.ids is None and pl.vln is None
     assert Path(__file__).resolve().parents[1].joinpath("pipelines", "r2r_val_seen.toml").exists()
+
+
+def test_ids_per_is_a_pipeline_key(tmp_path):
+    from navida_data.hpac import IdsPer
+
+    p = tmp_path / "p.toml"
+    p.write_text('[ingest]\nsource = "synthetic"\nepisodes = 3\n[chunk]\nids_per = "trajectory"\n')
+    assert load_pipeline(p).chunk.ids_per is IdsPer.trajectory
+    p.write_text('[ingest]\nsource = "synthetic"\nepisodes = 3\n[chunk]\n')
+    assert load_pipeline(p).chunk.ids_per is IdsPer.record
+    p.write_text('[ingest]\nsource = "synthetic"\nepisodes = 3\n[chunk]\nids_per = "scene"\n')
+    with pytest.raises(ConfigError, match="ids_per must be one of"):
+        load_pipeline(p)

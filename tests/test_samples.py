@@ -12,8 +12,20 @@ from navida_data.sources.base import Episode, Source
 ROW = {"episode_id": "e", "source": "t", "split": "train", "forward_m": 0.25, "turn_deg": 15.0,
        "instructions": [{"text": "go to the red cabinet", "language": "en", "instruction_id": "0"},
                         {"text": "walk ahead", "language": "en", "instruction_id": "1"}]}
-CHUNKS = [{"start_step": 0, "num_atomic": 5, "sub_actions": [{"action": 1, "count": 3}, {"action": 2, "count": 2}]},
+_CHUNKS = [{"start_step": 0, "num_atomic": 5, "sub_actions": [{"action": 1, "count": 3}, {"action": 2, "count": 2}]},
           {"start_step": 5, "num_atomic": 1, "sub_actions": [{"action": 0, "count": 1}]}]
+_OTHER = [{"start_step": 0, "num_atomic": 2, "sub_actions": [{"action": 1, "count": 2}]},
+          {"start_step": 2, "num_atomic": 4, "sub_actions": [{"action": 1, "count": 1}, {"action": 2, "count": 2},
+                                                             {"action": 0, "count": 1}]}]
+
+
+def crow(chunks, k=0):
+    """A chunks-table row of record (e, k)."""
+    return {"episode_id": "e", "task": "x", "source_episode_id": "e", "instruction_index": k, "num_actions": 6,
+            "chunks": chunks}
+
+
+CHUNKS = [crow(_CHUNKS)]
 
 
 def test_history_sampling_keeps_both_ends_with_pythons_round():
@@ -38,24 +50,45 @@ def test_ids_triplets_drop_only_stop_chunks():
     assert s[0]["prompt"] == IDS_PROMPT and s[0]["system_prompt"] == SYSTEM_PROMPT
     # a chunk that ends in stop but is not only stop stays
     ending = [{"start_step": 0, "num_atomic": 2, "sub_actions": [{"action": 1, "count": 1}, {"action": 0, "count": 1}]}]
-    assert ids_samples(ROW, ending, IDSConfig())[0]["target_text"] == "forward 25 cm, stop"
+    assert ids_samples(ROW, [crow(ending)], IDSConfig())[0]["target_text"] == "forward 25 cm, stop"
 
 
-def test_vln_one_sample_per_chunk_and_instruction():
-    s = vln_samples(ROW, CHUNKS, VLNConfig())
+def test_ids_triplets_per_record_name_their_record():
+    s = ids_samples(ROW, [crow(_CHUNKS, 0), crow(_OTHER, 1)], IDSConfig())
+    assert [x["sample_id"] for x in s] == ["e:ids:00:000", "e:ids:01:000", "e:ids:01:001"]
+    assert [(x["source_episode_id"], x["instruction_index"]) for x in s] == [("e", 0), ("e", 1), ("e", 1)]
+    assert [x["target_text"] for x in s] == ["forward 75 cm, turn left 30 degree", "forward 50 cm",
+                                             "forward 25 cm, turn left 30 degree, stop"]
+
+
+def test_vln_one_sample_per_chunk_of_each_instructions_own_chunking():
+    s = vln_samples(ROW, [crow(_CHUNKS, 0), crow(_OTHER, 1)], VLNConfig())
     assert len(s) == 4
     assert s[0]["prompt"].startswith("Imagine you are a robot") and "'go to the red cabinet'" in s[0]["prompt"]
     assert s[1]["target_text"] == "stop" and s[1]["history_steps"] == [0, 1, 2, 3, 4]
     assert [f["step"] for f in s[1]["frames"]] == [0, 1, 2, 3, 4, 5]
     assert s[0]["history_steps"] == [0] and [f["step"] for f in s[0]["frames"]] == [0, 0]
+    assert [x["target_text"] for x in s[2:]] == ["forward 50 cm", "forward 25 cm, turn left 30 degree, stop"]
+    assert "'walk ahead'" in s[2]["prompt"] and s[3]["history_steps"] == [0, 1]
+    assert [(x["sample_id"], x["instruction_index"]) for x in s] == [
+        ("e:vln:00:000", 0), ("e:vln:00:001", 0), ("e:vln:01:000", 1), ("e:vln:01:001", 1)]
+    with pytest.raises(DatasetError, match="no vln chunks for record e/1"):
+        vln_samples(ROW, [crow(_CHUNKS, 0)], VLNConfig())
+
+
+def test_instruction_text_goes_into_the_prompt_verbatim():
+    row = {**ROW, "instructions": [{"text": "  Walk past the desk. ", "language": "en", "instruction_id": "0"}]}
+    s = vln_samples(row, [crow(_CHUNKS)], VLNConfig())
+    assert s[0]["instruction"] == "  Walk past the desk. "
+    assert "task is: '  Walk past the desk. '. Analyze" in s[0]["prompt"]
 
 
 def test_samples_match_chunks_in_built_dataset(synth_dataset):
     ids = pq.read_table(shard_files(synth_dataset, "ids", 0)[0]).to_pylist()
-    chunks = {(r["episode_id"], r["task"]): r["chunks"]
+    chunks = {(r["episode_id"], r["task"], r["source_episode_id"], r["instruction_index"]): r["chunks"]
               for r in pq.read_table(shard_files(synth_dataset, "chunks", 0)[0]).to_pylist()}
     for s in ids:
-        c = chunks[(s["episode_id"], "ids")][s["chunk_index"]]
+        c = chunks[(s["episode_id"], "ids", s["source_episode_id"], s["instruction_index"])][s["chunk_index"]]
         assert s["target"] == c["sub_actions"] and s["goal_step"] == c["start_step"] + c["num_atomic"]
 
 

@@ -39,7 +39,10 @@ def test_layout_converts_actions_and_flows_through(tmp_path, first):
     vln = run_build_vln(out, VLNConfig(), workers=1)
     chunks = pq.read_table(shard_files(out, "chunks", 0)[0]).to_pylist()
     n = [len(c["chunks"]) for c in chunks if c["task"] == "vln"]
-    assert vln["counts"]["samples"] == 2 * n[0] + n[1]  # one sample per instruction
+    assert len(n) == 3  # records: two instructions of entry 0, one of entry 1
+    assert [(c["source_episode_id"], c["instruction_index"]) for c in chunks if c["task"] == "vln"] == [
+        ("0", 0), ("0", 1), ("1", 0)]
+    assert vln["counts"]["samples"] == sum(n)  # one sample per chunk of each instruction's chunking
     assert validate(out).ok and collect(out)["episodes"] == {"streamvln/train": 2}
 
 

@@ -47,6 +47,33 @@ def test_all_of_val_seen_ingests_chunks_and_validates(val_seen):
     assert 0.60 <= s["vln"]["fraction_3_to_5"] <= 0.78
 
 
+def _chunks_by_record(root):
+    return {(r["task"], r["source_episode_id"], r["instruction_index"]): r["chunks"]
+            for p in sorted((root / "chunks").glob("*.parquet")) for r in pq.read_table(p).to_pylist()}
+
+
+def test_instructions_are_kept_verbatim(val_seen):
+    _, out = val_seen
+    with __import__("gzip").open(R2R_VAL_SEEN / "val_seen.json.gz") as f:
+        raw = {str(e["episode_id"]): e["instruction"]["instruction_text"] for e in json.load(f)["episodes"]}
+    got = {i["source_episode_id"]: i["text"] for p in sorted((out / "trajectories").glob("*.parquet"))
+           for r in pq.read_table(p).to_pylist() for i in r["instructions"]}
+    assert got == raw
+    assert sum(t.endswith(" ") for t in got.values()) == 778  # every R2R-CE instruction ends in a space
+
+
+def test_a_subset_of_the_split_chunks_exactly_as_the_whole_split(val_seen, tmp_path):
+    _, whole = val_seen
+    ep, gt = write_vlnce_subset(R2R_VAL_SEEN, tmp_path / "in", 12)
+    ep, gt = ep.rename(ep.with_name("vs12.json.gz")), gt.rename(gt.with_name("vs12_gt.json.gz"))
+    out = tmp_path / "out"
+    run_ingest(VLNCESource(VLNCEConfig(ep, gt)), out, LOOSE)
+    run_chunk(out, HPACConfig(), workers=1)
+    sub, full = _chunks_by_record(out), _chunks_by_record(whole)
+    assert len(sub) == 2 * 12  # one vln and one ids chunking per record
+    assert all(sub[k] == full[k] for k in sub)  # seeded by (seed, task, record) only, not by the file name
+
+
 def test_poses_come_from_the_start_quaternion(val_seen):
     _, out = val_seen
     row = pq.read_table(shard_files(out, "trajectories", 0)[0]).slice(0, 1).to_pylist()[0]
@@ -115,11 +142,24 @@ def test_frames_from_navida_or_janusvln_directories(tmp_path, style):
     n_ids = sum(len([c for c in r["chunks"] if c["sub_actions"] != [{"action": 0, "count": 1}]])
                 for r in chunks if r["task"] == "ids")
     n_vln = sum(len(r["chunks"]) for r in chunks if r["task"] == "vln")
-    assert ids["counts"]["samples"] == n_ids  # once per trajectory
-    assert vln["counts"]["samples"] == 3 * n_vln  # once per instruction
+    assert len([r for r in chunks if r["task"] == "ids"]) == 6  # one chunking per record (episode)
+    assert ids["counts"]["samples"] == n_ids  # IDS per record, as the release
+    assert vln["counts"]["samples"] == n_vln  # each instruction with its own chunks
     assert validate(out).ok
     s = collect(out)
-    assert s["episodes"] == {"vlnce/val_seen": 2} and s["samples"] == {"ids": n_ids, "vln": 3 * n_vln}
+    assert s["episodes"] == {"vlnce/val_seen": 2} and s["samples"] == {"ids": n_ids, "vln": n_vln}
+    # --ids-per trajectory: IDS chunks drawn once per trajectory (its first record), VLN unchanged
+    from tests.test_cli import ok
+
+    ok("chunk", out, "--ids-per", "trajectory", "--workers", "1")
+    ok("build-ids", out, "--workers", "1")
+    ok("build-vln", out, "--workers", "1")
+    chunks = pq.read_table(shard_files(out, "chunks", 0)[0]).to_pylist()
+    ids_rows = [r for r in chunks if r["task"] == "ids"]
+    assert [r["source_episode_id"] for r in ids_rows] == [str(eps[0]["episode_id"]), str(eps[3]["episode_id"])]
+    dedup = sum(len([c for c in r["chunks"] if c["sub_actions"] != [{"action": 0, "count": 1}]]) for r in ids_rows)
+    assert collect(out)["samples"] == {"ids": dedup, "vln": n_vln} and validate(out).ok
+    assert 2.5 * dedup < n_ids < 3.5 * dedup
 
 
 def test_janusvln_names_that_disagree_with_gt_reject_the_trajectory(tmp_path):

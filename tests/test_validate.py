@@ -71,3 +71,17 @@ def test_detects_schema_drift_and_count_mismatch(synth_dataset, tmp_path):
     assert any(pr.check == "schema" and "missing column 'prompt'" in pr.message for pr in rep.problems)
     assert any(pr.check == "counts" for pr in rep.problems)
     assert get_schema("ids").field("prompt") is not None
+
+
+def test_detects_a_chunk_row_for_the_wrong_record(synth_dataset, tmp_path):
+    d = copy(synth_dataset, tmp_path)
+
+    def mislabel(rows):
+        r = next(r for r in rows if r["task"] == "ids")
+        r["source_episode_id"] = "someone-else"
+        return rows
+
+    rewrite(shard_files(d, "chunks", 0)[0], mislabel)
+    rep = validate(d, hashes=False)
+    assert any(pr.check == "chunks" and "expected one per record chunked" in pr.message for pr in rep.problems)
+    assert any(pr.check == "ids" and "missing episode or chunk" in pr.message for pr in rep.problems)

@@ -19,7 +19,7 @@ app.command("build-vln", epilog="Example: navida-data build-vln data/synth --his
 app.command("build", epilog="Example: navida-data build pipelines/synthetic.toml --out shards")(stages.build)
 app.command("stats", epilog="Example: navida-data stats shards --plot stats.png")(report.stats)
 app.command("validate", epilog="Example: navida-data validate shards")(report.validate)
-app.command("inspect", epilog="Example: navida-data inspect shards --sample synth-s0-000000:ids:000 "
+app.command("inspect", epilog="Example: navida-data inspect shards --sample synth-s0-000000:ids:00:000 "
             "--out sample.png")(report.inspect)
 app.command("schemas", epilog="Example: navida-data schemas --out schemas")(report.schemas)
 

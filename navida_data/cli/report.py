@@ -98,7 +98,7 @@ def validate(dataset: DatasetDir,
 
 
 def inspect(dataset: DatasetDir,
-            sample: Annotated[str, typer.Option("--sample", help="Sample id, e.g. synth-s0-000000:ids:000.")],
+            sample: Annotated[str, typer.Option("--sample", help="Sample id, e.g. synth-s0-000000:ids:00:000.")],
             out: Annotated[Path, typer.Option("--out", "-o", help="PNG to write.")]) -> None:
     """Draw one sample's images with its prompt and target to a PNG contact sheet."""
     from navida_data.inspect_sample import contact_sheet

@@ -10,6 +10,7 @@ import typer
 from navida_data.cli.options import DatasetDir, EmbedImages, OutDir, Overwrite, Seed, Workers
 from navida_data.cli.render import console, stage_summary
 from navida_data.grammar import Style
+from navida_data.hpac import IdsPer
 
 StyleOpt = Annotated[Style, typer.Option("--style", help="Text style of the targets.")]
 
@@ -22,14 +23,17 @@ def chunk(
     seed: Seed = 0,
     shared_chunking: Annotated[bool, typer.Option("--shared-chunking",
                                                   help="VLN and IDS use the same chunks.")] = False,
+    ids_per: Annotated[IdsPer, typer.Option(
+        "--ids-per", help="IDS chunks and triplets per record (one instruction of one input episode, as "
+        "NaVIDA's release) or once per trajectory (de-duplicated).")] = IdsPer.record,
     workers: Workers = 0,
 ) -> None:
-    """HPAC-chunk every episode, independently for VLN and IDS."""
+    """HPAC-chunk every record (one instruction of one input episode), independently for VLN and IDS."""
     from navida_data.chunking import run_chunk
     from navida_data.hpac import HPACConfig
 
     entry = run_chunk(dataset, HPACConfig(p=p, n=n, max_units=max_units, seed=seed,
-                                          shared_chunking=shared_chunking), workers)
+                                          shared_chunking=shared_chunking, ids_per=ids_per), workers)
     stage_summary(f"chunk → {dataset}", entry)
 
 

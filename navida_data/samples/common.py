@@ -23,14 +23,15 @@ class SampleConfig:
 
 
 def load_inputs(root: Path, shard: int, task: str) -> tuple[list[dict[str, Any]], dict[str, list[dict[str, Any]]]]:
-    """The shard's trajectory rows and each episode's chunks for ``task``."""
+    """The shard's trajectory rows and, per row, its ``task`` chunk rows (one per record chunked,
+    in record order)."""
     traj = read_shard(root, "trajectories", shard, columns=[
-        "episode_id", "source", "split", "trajectory_id", "instructions", "num_frames", "actions",
-        "forward_m", "turn_deg"]).to_pylist()
-    chunks = read_shard(root, "chunks", shard)
-    by_ep = {eid: cs for eid, t, cs in zip(chunks.column("episode_id").to_pylist(),
-                                           chunks.column("task").to_pylist(),
-                                           chunks.column("chunks").to_pylist()) if t == task}
+        "episode_id", "source", "split", "trajectory_id", "source_episode_ids", "instructions", "num_frames",
+        "actions", "forward_m", "turn_deg"]).to_pylist()
+    by_ep: dict[str, list[dict[str, Any]]] = {}
+    for c in read_shard(root, "chunks", shard).to_pylist():
+        if c["task"] == task:
+            by_ep.setdefault(c["episode_id"], []).append(c)
     for row in traj:
         if row["episode_id"] not in by_ep:
             raise DatasetError(f"{root}: shard {shard} has no {task} chunks for episode {row['episode_id']}; "

@@ -1,7 +1,9 @@
 """IDS triplets: (frame t, frame t + k, chunk text), one per chunk, ``stop``-only chunks dropped.
 
-IDS does not depend on language: a trajectory row gives its triplets once, however many
-instructions (input episodes) share it.
+As in NaVIDA's release, every record (one instruction of one input episode) is chunked with its own
+draws and gives its own triplets, so three instructions over one path give three sets. With
+``ids_per = trajectory`` at the chunk stage a trajectory row has one IDS chunking and gives its
+triplets once, however many records share it.
 """
 
 from __future__ import annotations
@@ -28,22 +30,25 @@ def is_stop_only(chunk: dict[str, Any]) -> bool:
     return len(subs) == 1 and subs[0]["action"] == Action.STOP
 
 
-def ids_samples(row: dict[str, Any], chunks: list[dict[str, Any]], cfg: SampleConfig) -> list[dict[str, Any]]:
-    """The IDS samples of one episode (pure)."""
+def ids_samples(row: dict[str, Any], chunk_rows: list[dict[str, Any]], cfg: SampleConfig) -> list[dict[str, Any]]:
+    """The IDS samples of one trajectory row from its IDS chunk rows, one per record chunked (pure)."""
     units = Units(row["forward_m"], row["turn_deg"])
     eid = row["episode_id"]
     out = []
-    for c, chunk in enumerate(chunks):
-        if is_stop_only(chunk):
-            continue
-        t, k = chunk["start_step"], chunk["num_atomic"]
-        out.append({
-            "sample_id": f"{eid}:ids:{c:03d}", "episode_id": eid, "source": row["source"], "split": row["split"],
-            "chunk_index": c, "start_step": t, "goal_step": t + k, "num_atomic": k,
-            "system_prompt": SYSTEM_PROMPT, "prompt": IDS_PROMPT, **target_fields(chunk, units, cfg.style),
-            "forward_m": units.forward_m, "turn_deg": units.turn_deg,
-            "frames": [{"episode_id": eid, "step": t}, {"episode_id": eid, "step": t + k}],
-        })
+    for k, crow in enumerate(chunk_rows):
+        for c, chunk in enumerate(crow["chunks"]):
+            if is_stop_only(chunk):
+                continue
+            t, n = chunk["start_step"], chunk["num_atomic"]
+            out.append({
+                "sample_id": f"{eid}:ids:{k:02d}:{c:03d}", "episode_id": eid, "source": row["source"],
+                "split": row["split"], "chunk_index": c, "start_step": t,
+                "source_episode_id": crow["source_episode_id"], "instruction_index": crow["instruction_index"],
+                "goal_step": t + n, "num_atomic": n,
+                "system_prompt": SYSTEM_PROMPT, "prompt": IDS_PROMPT, **target_fields(chunk, units, cfg.style),
+                "forward_m": units.forward_m, "turn_deg": units.turn_deg,
+                "frames": [{"episode_id": eid, "step": t}, {"episode_id": eid, "step": t + n}],
+            })
     return out
 
 
@@ -55,7 +60,7 @@ def ids_shard(root: Path, shard: int, cfg: IDSConfig) -> tuple[dict[str, list[Fi
     with ShardWriter(root, "ids", shard, schema_name=schema) as w:
         for row in traj:
             samples = ids_samples(row, by_ep[row["episode_id"]], cfg)
-            dropped += len(by_ep[row["episode_id"]]) - len(samples)
+            dropped += sum(len(c["chunks"]) for c in by_ep[row["episode_id"]]) - len(samples)
             if cfg.embed_images:
                 for s in samples:
                     s["images"] = images_of(s["frames"], lookup, root)

@@ -1,4 +1,4 @@
-"""Chunked VLN samples: one per chunk and instruction, with up to ``history`` history frames.
+"""Chunked VLN samples: per instruction (record), one per chunk of that record's own chunking.
 
 History of a chunk starting at step t: frames 0..t-1 subsampled to ``history`` keeping both
 ends (index ``round(i * (L - 1) / (history - 1))``, Python's round), all of them when
@@ -12,7 +12,8 @@ from pathlib import Path
 from typing import Any
 
 from navida_data.actions import Units
-from navida_data.errors import ConfigError
+from navida_data.chunking import row_records
+from navida_data.errors import ConfigError, DatasetError
 from navida_data.samples.common import SampleConfig, frame_lookup, images_of, load_inputs, target_fields
 from navida_data.samples.prompts import SYSTEM_PROMPT, vln_prompt
 from navida_data.schemas import to_table
@@ -38,19 +39,26 @@ def history_steps(t: int, history: int = 8) -> list[int]:
     return [round(i * (t - 1) / (history - 1)) for i in range(history)]
 
 
-def vln_samples(row: dict[str, Any], chunks: list[dict[str, Any]], cfg: VLNConfig) -> list[dict[str, Any]]:
-    """The VLN samples of one episode (pure)."""
+def vln_samples(row: dict[str, Any], chunk_rows: list[dict[str, Any]], cfg: VLNConfig) -> list[dict[str, Any]]:
+    """The VLN samples of one trajectory row: per instruction (record), one per chunk of that
+    record's own chunking (pure)."""
     units = Units(row["forward_m"], row["turn_deg"])
     eid = row["episode_id"]
+    by_record = {(c["source_episode_id"], c["instruction_index"]): c["chunks"] for c in chunk_rows}
     out = []
-    for j, ins in enumerate(row["instructions"]):
+    for j, (ins, rec) in enumerate(zip(row["instructions"], row_records(row))):
+        chunks = by_record.get((rec.source_episode_id, rec.instruction_index))
+        if chunks is None:
+            raise DatasetError(f"episode {eid}: no vln chunks for record {rec.source_episode_id}/"
+                               f"{rec.instruction_index}; run `navida-data chunk` again")
         prompt = vln_prompt(ins["text"])
         for c, chunk in enumerate(chunks):
             t = chunk["start_step"]
             hist = history_steps(t, cfg.history)
             out.append({
                 "sample_id": f"{eid}:vln:{j:02d}:{c:03d}", "episode_id": eid, "source": row["source"],
-                "split": row["split"], "chunk_index": c, "start_step": t, "instruction_index": j,
+                "split": row["split"], "chunk_index": c, "start_step": t,
+                "source_episode_id": rec.source_episode_id, "instruction_index": rec.instruction_index,
                 "instruction": ins["text"], "language": ins["language"], "history_steps": hist,
                 "num_atomic": chunk["num_atomic"], "system_prompt": SYSTEM_PROMPT, "prompt": prompt,
                 **target_fields(chunk, units, cfg.style), "forward_m": units.forward_m,

@@ -7,7 +7,8 @@ trajectory's :class:`Episode` and the input episodes it rejected, each an
 A source may also return a bare :class:`Episode` or raise an ``InputError`` for one input
 episode. An *input episode* is one annotation record of the source (a JSONL line, a StreamVLN
 entry, a VLN-CE episode); records that share a trajectory become one row with several
-instructions, so frames are stored once and IDS triplets are made once per trajectory.
+instructions, so frames are stored once; chunks and samples are still made per record (see
+:mod:`navida_data.chunking`).
 """
 
 from __future__ import annotations

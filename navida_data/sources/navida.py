@@ -100,7 +100,8 @@ class NavidaSource(PlannedSource):
         for ln in lines:
             try:
                 instructions.append({"text": check_text(ln.instruction, ln.file, ln.episode_id, ln.line),
-                                     "language": "en", "instruction_id": ln.episode_id})
+                                     "language": "en", "instruction_id": ln.episode_id,
+                                     "source_episode_id": ln.episode_id, "instruction_index": 0})
             except InputError as e:
                 rejects.append(e)
         if not instructions:

@@ -91,6 +91,8 @@ def check_actions(actions: Any, file: str, episode: str | None, line: int | None
 
 
 def check_text(text: Any, file: str, episode: str | None, line: int | None = None, what: str = "instruction") -> str:
+    """The text exactly as the source has it (NaVIDA's release puts it into the prompt unchanged:
+    every R2R-CE instruction ends in a space); only an empty or whitespace-only text is refused."""
     if not isinstance(text, str) or not text.strip():
         raise InputError(file, f"empty {what}", episode, line, kind="empty_instruction")
-    return text.strip()
+    return text

@@ -126,7 +126,8 @@ class StreamVLNSource(PlannedSource):
                 if not isinstance(texts, list) or not texts:
                     raise InputError(file, "no instructions", en.episode_id, kind="empty_instruction")
                 mine = [{"text": check_text(t, file, en.episode_id, what=f"instruction {j}"), "language": "en",
-                         "instruction_id": f"{en.episode_id}-{j}"} for j, t in enumerate(texts)]
+                         "instruction_id": f"{en.episode_id}-{j}", "source_episode_id": en.episode_id,
+                         "instruction_index": j} for j, t in enumerate(texts)]
             except InputError as e:
                 rejects.append(e)
                 continue

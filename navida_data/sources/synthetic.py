@@ -118,7 +118,8 @@ class SyntheticSource:
         row = {
             "episode_id": eid, "source": self.name, "split": split,
             "scene_id": f"synth-s{cfg.seed}-scene{scene:04d}", "trajectory_id": eid, "source_episode_ids": [eid],
-            "instructions": [{"text": t, "language": "en", "instruction_id": f"{eid}-{j}"}
+            "instructions": [{"text": t, "language": "en", "instruction_id": f"{eid}-{j}",
+                              "source_episode_id": eid, "instruction_index": j}
                              for j, t in enumerate(texts)],
             "actions": actions,
             "poses": [{"x": p.x, "y": p.y, "z": p.z, "yaw": p.yaw} for p in poses],

@@ -207,7 +207,8 @@ class VLNCESource(PlannedSource):
             return Loaded(None, rejects + [InputError(e.file, e.reason, ep.episode_id, None, e.kind) for ep in good],
                           len(eps))
         instructions = [{"text": check_text(ep.text, ep.file, ep.episode_id), "language": ep.language,
-                         "instruction_id": ep.episode_id} for ep in good]
+                         "instruction_id": ep.episode_id, "source_episode_id": ep.episode_id, "instruction_index": 0}
+                        for ep in good]
         x, y, z = (float(v) for v in first.start_position)
         start = Pose(x, y, z, yaw_from_quaternion(*(float(v) for v in first.start_rotation)))
         poses = rollout(start, actions, units)

@@ -10,6 +10,7 @@ from typing import Any
 from navida_data.actions import Units
 from navida_data.errors import DatasetError
 from navida_data.grammar import Style, SubAction, render
+from navida_data.reader import ShardFrames
 from navida_data.shards import read_shard
 
 
@@ -46,13 +47,6 @@ def load_inputs(root: Path, shard: int, task: str) -> tuple[list[dict[str, Any]]
     return traj, by_ep
 
 
-def frame_lookup(root: Path, shard: int) -> dict[tuple[str, int], bytes]:
-    frames = read_shard(root, "frames", shard, columns=["episode_id", "step", "image"])
-    return {(e, s): b for e, s, b in zip(frames.column("episode_id").to_pylist(),
-                                         frames.column("step").to_pylist(),
-                                         frames.column("image").to_pylist())}
-
-
 def subs_of(chunk: dict[str, Any]) -> list[SubAction]:
     return [SubAction(int(s["action"]), int(s["count"])) for s in chunk["sub_actions"]]
 
@@ -63,14 +57,11 @@ def target_fields(chunk: dict[str, Any], units: Units, style: Style) -> dict[str
             "target": [{"action": s.action, "count": s.count} for s in subs]}
 
 
-def images_of(refs: list[dict[str, Any]], lookup: dict[tuple[str, int], bytes], root: Path) -> list[dict[str, Any]]:
-    out = []
-    for r in refs:
-        b = lookup.get((r["episode_id"], r["step"]))
-        if b is None:
-            raise DatasetError(f"{root}: frame {r['step']} of episode {r['episode_id']} is missing")
-        out.append({"bytes": b, "path": f"{r['episode_id']}/frame_{r['step']}"})
-    return out
+def embed_images(samples: list[dict[str, Any]], frames: ShardFrames) -> None:
+    """Add each sample's ``images`` (Hugging Face ``Image`` structs) from the shard's frames."""
+    for s in samples:
+        s["images"] = [{"bytes": b, "path": f"{r['episode_id']}/frame_{r['step']}"}
+                       for r, b in zip(s["frames"], frames.get(s["frames"], s["sample_id"]))]
 
 
 def dump_config(cfg: SampleConfig) -> str:

@@ -11,7 +11,8 @@ from pathlib import Path
 from typing import Any
 
 from navida_data.actions import Action, Units
-from navida_data.samples.common import SampleConfig, frame_lookup, images_of, load_inputs, target_fields
+from navida_data.reader import ShardFrames
+from navida_data.samples.common import SampleConfig, embed_images, load_inputs, target_fields
 from navida_data.samples.prompts import IDS_PROMPT, SYSTEM_PROMPT
 from navida_data.schemas import to_table
 from navida_data.shards import FileRecord, ShardWriter
@@ -49,16 +50,15 @@ def ids_samples(row: dict[str, Any], chunks: list[dict[str, Any]], cfg: SampleCo
 
 def ids_shard(root: Path, shard: int, cfg: IDSConfig) -> tuple[dict[str, list[FileRecord]], dict[str, int]]:
     traj, by_ep = load_inputs(root, shard, "ids")
-    lookup = frame_lookup(root, shard) if cfg.embed_images else {}
+    frames = ShardFrames(root, shard, None) if cfg.embed_images else None
     schema = "ids_embedded" if cfg.embed_images else "ids"
     n = dropped = 0
     with ShardWriter(root, "ids", shard, schema_name=schema) as w:
         for row in traj:
             samples = ids_samples(row, by_ep[row["episode_id"]], cfg)
             dropped += len(by_ep[row["episode_id"]]) - len(samples)
-            if cfg.embed_images:
-                for s in samples:
-                    s["images"] = images_of(s["frames"], lookup, root)
+            if frames is not None:
+                embed_images(samples, frames)
             if samples:
                 w.write(to_table(samples, schema))
             n += len(samples)

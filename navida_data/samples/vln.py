@@ -13,7 +13,8 @@ from typing import Any
 
 from navida_data.actions import Units
 from navida_data.errors import ConfigError
-from navida_data.samples.common import SampleConfig, frame_lookup, images_of, load_inputs, target_fields
+from navida_data.reader import ShardFrames
+from navida_data.samples.common import SampleConfig, embed_images, load_inputs, target_fields
 from navida_data.samples.prompts import SYSTEM_PROMPT, vln_prompt
 from navida_data.schemas import to_table
 from navida_data.shards import FileRecord, ShardWriter
@@ -62,7 +63,7 @@ def vln_samples(row: dict[str, Any], chunks: list[dict[str, Any]], cfg: VLNConfi
 
 def vln_shard(root: Path, shard: int, cfg: VLNConfig) -> tuple[dict[str, list[FileRecord]], dict[str, int]]:
     traj, by_ep = load_inputs(root, shard, "vln")
-    lookup = frame_lookup(root, shard) if cfg.embed_images else {}
+    frames = ShardFrames(root, shard, None) if cfg.embed_images else None
     schema = "vln_embedded" if cfg.embed_images else "vln"
     n = no_instruction = 0
     with ShardWriter(root, "vln", shard, schema_name=schema) as w:
@@ -71,9 +72,8 @@ def vln_shard(root: Path, shard: int, cfg: VLNConfig) -> tuple[dict[str, list[Fi
                 no_instruction += 1
                 continue
             samples = vln_samples(row, by_ep[row["episode_id"]], cfg)
-            if cfg.embed_images:
-                for s in samples:
-                    s["images"] = images_of(s["frames"], lookup, root)
+            if frames is not None:
+                embed_images(samples, frames)
             w.write(to_table(samples, schema))
             n += len(samples)
     return {"vln": w.records}, {"samples": n, "episodes_without_instructions": no_instruction}

@@ -1,0 +1,286 @@
+"""The public reader: a config's samples in shard order, with their images resolved.
+
+Samples reference their images as ``(episode_id, step)``; shard *k* of ``frames/`` holds exactly
+the episodes of shard *k* of every samples table, so resolving them is a join local to one shard.
+This module is that join, written once: :class:`Reader` streams a samples shard in record batches
+and reads the frames shard beside it once, row group by row group, as the samples reach its
+episodes (never a whole dataset, never a frame twice in one pass). Shards built with
+``--embed-images`` carry their images and need no join. Images come back as the stored encoded
+bytes, or decoded with OpenCV to RGB ``uint8`` arrays (H x W x 3), resized to 308x252 (W x H) as
+NaVIDA trains unless told otherwise; a frame referenced by several samples is decoded once.
+
+>>> from navida_data.reader import Reader
+>>> r = Reader("shards")
+>>> for s in r.iter_samples("vln", decode=True):       # doctest: +SKIP
+...     s["sample_id"], s["prompt"], s["target_text"], s["images"][0].shape   # (252, 308, 3)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from navida_data import layout
+from navida_data.errors import ConfigError, DatasetError
+from navida_data.manifest import load_manifest
+from navida_data.schemas import check_schema
+from navida_data.shards import iter_batches, read_table, shard_files, table_schema_name
+
+DEFAULT_SIZE = (308, 252)
+"""NaVIDA's training resolution, (width, height): its collate resizes every image to it."""
+
+INTERPOLATIONS = {"cubic": cv2.INTER_CUBIC, "linear": cv2.INTER_LINEAR, "area": cv2.INTER_AREA,
+                  "nearest": cv2.INTER_NEAREST}
+"""OpenCV resize filters by name. ``cubic`` is the default: the release resizes with Pillow's
+default (bicubic) filter; ``linear`` costs less."""
+
+SAMPLE_TASKS = ("ids", "vln")
+FRAME_KEY = tuple[str, int]
+
+
+@dataclass(frozen=True)
+class Decode:
+    """How images are decoded: ``size`` (width, height) to resize to, or None to keep the stored
+    size; ``interpolation`` one of :data:`INTERPOLATIONS`."""
+
+    size: tuple[int, int] | None = DEFAULT_SIZE
+    interpolation: str = "cubic"
+
+    def __post_init__(self) -> None:
+        if self.interpolation not in INTERPOLATIONS:
+            raise ConfigError(f"unknown interpolation {self.interpolation!r}; expected one of {sorted(INTERPOLATIONS)}")
+        if self.size is not None and (len(self.size) != 2 or min(self.size) < 1):
+            raise ConfigError(f"image size must be (width, height) > 0, got {self.size}")
+
+
+def decode_image(data: bytes, decode: Decode = Decode(), where: str = "image") -> np.ndarray:
+    """Decode JPEG/PNG bytes to an RGB ``uint8`` array (H x W x 3), resized as ``decode`` says."""
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if img is None:
+        raise DatasetError(f"{where} cannot be decoded")
+    if decode.size is not None and (img.shape[1], img.shape[0]) != tuple(decode.size):
+        img = cv2.resize(img, tuple(decode.size), interpolation=INTERPOLATIONS[decode.interpolation])
+    return np.ascontiguousarray(img[:, :, ::-1])
+
+
+class ShardFrames:
+    """The frames of one shard, read lazily by row group as samples ask for their episodes.
+
+    An episode is kept from the row group that holds it until the sample stream has used it and
+    moved on (samples of one episode are contiguous in a shard). Row-group statistics of ``episode_id``
+    say which groups may hold an episode; a group is read once per pass unless an episode that was
+    already dropped is asked for again (then only that episode is re-read).
+    """
+
+    def __init__(self, root: Path, shard: int, decode: Decode | None) -> None:
+        self.root, self.shard, self.decode = root, shard, decode
+        self.groups: list[tuple[pq.ParquetFile, int, str | None, str | None]] = []
+        files = shard_files(root, "frames", shard)
+        if not files:
+            raise DatasetError(f"{root}: shard {shard} of table 'frames' is missing")
+        for p in files:
+            pf = pq.ParquetFile(p)
+            check_schema(pf.schema_arrow, "frames", str(p))
+            col = pf.schema_arrow.get_field_index("episode_id")
+            for i in range(pf.metadata.num_row_groups):
+                st = pf.metadata.row_group(i).column(col).statistics
+                lo, hi = (st.min, st.max) if st is not None and st.has_min_max else (None, None)
+                self.groups.append((pf, i, lo, hi))
+        self.unread = list(range(len(self.groups)))
+        self.frames: dict[str, dict[int, bytes]] = {}
+        self.decoded: dict[FRAME_KEY, np.ndarray] = {}
+        self.done: set[str] = set()
+        self.active: dict[int, set[str]] = {}
+        self.reads = 0  # row groups read, for tests
+
+    def _read(self, g: int, only: str | None = None) -> None:
+        pf, i, _, _ = self.groups[g]
+        t = pf.read_row_group(i, columns=["episode_id", "step", "image"])
+        self.reads += 1
+        for e, s, b in zip(t.column("episode_id").to_pylist(), t.column("step").to_pylist(),
+                           t.column("image").to_pylist()):
+            if (only is None and e not in self.done) or e == only:
+                self.frames.setdefault(e, {})[s] = b
+
+    def _may_hold(self, g: int, episode: str) -> bool:
+        _, _, lo, hi = self.groups[g]
+        return lo is None or hi is None or lo <= episode <= hi
+
+    def _ensure(self, episode: str, step: int) -> None:
+        if step in self.frames.get(episode, {}):
+            return
+        if episode in self.done:  # asked for again after it was dropped: re-read just that episode
+            self.done.discard(episode)
+            for g in range(len(self.groups)):
+                if g not in self.unread and self._may_hold(g, episode):
+                    self._read(g, only=episode)
+        for g in list(self.unread):
+            if step in self.frames.get(episode, {}):
+                return
+            if self._may_hold(g, episode):
+                self.unread.remove(g)
+                self._read(g)
+        if step not in self.frames.get(episode, {}):
+            raise DatasetError(f"{self.root}: frame {step} of episode {episode} is missing from frames "
+                               f"shard {self.shard}")
+
+    def get(self, refs: list[dict[str, Any]], sample_id: str, stream: int = 0) -> list[Any]:
+        """The images of one sample's frame references, bytes or decoded.
+
+        ``stream`` names one of several sample streams read side by side over this shard (e.g.
+        its IDS and VLN samples): an episode is dropped when no stream uses it any more."""
+        wanted = {r["episode_id"] for r in refs}
+        before = self.active.get(stream, set())
+        self.active[stream] = wanted
+        in_use = set().union(*self.active.values())
+        for e in before - in_use:
+            self._drop(e)
+        out: list[Any] = []
+        for r in refs:
+            e, s = r["episode_id"], r["step"]
+            self._ensure(e, s)
+            b = self.frames[e][s]
+            if self.decode is None:
+                out.append(b)
+                continue
+            img = self.decoded.get((e, s))
+            if img is None:
+                img = decode_image(b, self.decode, f"{self.root}: frame {s} of episode {e} (sample {sample_id})")
+                self.decoded[(e, s)] = img
+            out.append(img)
+        return out
+
+    def _drop(self, episode: str) -> None:
+        steps = self.frames.pop(episode, {})
+        for s in steps:
+            self.decoded.pop((episode, s), None)
+        self.done.add(episode)
+
+
+class Reader:
+    """A dataset directory opened for reading (read-only; files are read in place).
+
+    ``configs`` lists the sample configs that are built (``ids``, ``vln``); ``num_shards`` the
+    shards of the dataset. :meth:`iter_samples` is the one way to get samples with their images.
+    """
+
+    def __init__(self, root: Path | str) -> None:
+        self.root = Path(root)
+        self.manifest = load_manifest(self.root)
+        self.num_shards = int(self.manifest["stages"].get("ingest", {}).get("num_shards", 0))
+
+    @property
+    def configs(self) -> list[str]:
+        st = self.manifest["stages"]
+        return [c for c in SAMPLE_TASKS if st.get(c, {}).get("complete")]
+
+    def _files(self, config: str) -> list[dict[str, Any]]:
+        st = self.manifest["stages"].get(config)
+        if config not in SAMPLE_TASKS:
+            raise DatasetError(f"{self.root}: unknown samples config {config!r}; this dataset has {self.configs}")
+        if not st or not st.get("complete"):
+            hint = "build-ids" if config == "ids" else "build-vln"
+            raise DatasetError(f"{self.root}: config {config!r} has not been built; run "
+                               f"`navida-data {hint} {self.root}` first")
+        return list(st["files"][config])
+
+    def num_samples(self, config: str) -> int:
+        """Samples in ``config`` (from the manifest; no file is read)."""
+        return sum(int(f["rows"]) for f in self._files(config))
+
+    def shard_samples(self, config: str) -> dict[int, int]:
+        """Samples per shard of ``config``, from the manifest."""
+        out = {k: 0 for k in range(self.num_shards)}
+        for f in self._files(config):
+            k = layout.shard_of(Path(f["path"]))
+            out[k] = out.get(k, 0) + int(f["rows"])
+        return out
+
+    def is_embedded(self, config: str) -> bool:
+        """Whether ``config`` was built with ``--embed-images``."""
+        self._files(config)
+        return bool(self.manifest["stages"][config].get("config", {}).get("embed_images", False))
+
+    def iter_samples(self, config: str, shards: Iterable[int] | None = None, *, images: bool = True,
+                     decode: Decode | bool | None = None, columns: list[str] | None = None,
+                     batch_rows: int = 1024) -> Iterator[dict[str, Any]]:
+        """Yield the samples of ``config`` (``"ids"`` or ``"vln"``), shard by shard in order.
+
+        Each sample is its row as a dict (``columns`` to read fewer; ``sample_id`` and ``frames``
+        are always read) plus ``images``, in prompt order: encoded bytes, or decoded RGB arrays
+        when ``decode`` is True or a :class:`Decode`. ``images=False`` skips the frames entirely.
+        ``shards`` restricts the shards read (in the order given).
+        """
+        self._files(config)
+        dec = Decode() if decode is True else (decode or None)
+        for k in (range(self.num_shards) if shards is None else shards):
+            yield from self.iter_shard(config, int(k), images=images, decode=dec, columns=columns,
+                                       batch_rows=batch_rows)
+
+    def iter_shard(self, config: str, shard: int, *, images: bool = True, decode: Decode | None = None,
+                   columns: list[str] | None = None, batch_rows: int = 1024) -> Iterator[dict[str, Any]]:
+        """The samples of one shard (see :meth:`iter_samples`)."""
+        if not 0 <= shard < self.num_shards:
+            raise DatasetError(f"{self.root}: no shard {shard} (the dataset has {self.num_shards})")
+        embedded = self.is_embedded(config)
+        files = shard_files(self.root, config, shard)
+        if not files:
+            raise DatasetError(f"{self.root}: shard {shard} of table {config!r} is missing")
+        cols = columns
+        if columns is not None:
+            cols = list(dict.fromkeys(["sample_id", "frames", *columns, *(["images"] if embedded and images else [])]))
+        elif embedded and not images:
+            cols = [f.name for f in pq.read_schema(files[0]) if f.name != "images"]
+        frames = ShardFrames(self.root, shard, decode) if images and not embedded else None
+        for p in files:
+            for batch in iter_batches(p, table_schema_name(p), batch_rows, cols):
+                for row in batch.to_pylist():
+                    if frames is not None:
+                        row["images"] = frames.get(row["frames"], row["sample_id"])
+                    elif images:  # embedded
+                        blobs = [im["bytes"] for im in row.pop("images")]
+                        row["images"] = blobs if decode is None else [
+                            decode_image(b, decode, f"{p}: an image of sample {row['sample_id']}") for b in blobs]
+                    yield row
+
+    def _find(self, sample_id: str) -> tuple[str, int, dict[str, Any]]:
+        config = "ids" if ":ids:" in sample_id else "vln" if ":vln:" in sample_id else None
+        for c in [config] if config else self.configs:
+            if c not in self.configs:
+                continue
+            for f in self._files(c):
+                p = self.root / f["path"]
+                name = table_schema_name(p)
+                hit = pc.index(read_table(p, name, ["sample_id"]).column("sample_id"), sample_id).as_py()
+                if hit >= 0:
+                    return c, layout.shard_of(p), read_table(p, name).slice(hit, 1).to_pylist()[0]
+        raise DatasetError(f"{self.root}: no sample with id {sample_id!r} (ids look like "
+                           f"'<episode_id>:ids:<chunk>' or '<episode_id>:vln:<instruction>:<chunk>')")
+
+    def find_sample(self, sample_id: str) -> tuple[str, int, dict[str, Any]]:
+        """(config, shard, row without images) of ``sample_id``; reads only the id column of each
+        samples file until it is found."""
+        config, shard, row = self._find(sample_id)
+        row.pop("images", None)
+        return config, shard, row
+
+    def sample(self, sample_id: str, *, decode: Decode | bool | None = None) -> dict[str, Any]:
+        """One sample by id with its ``images`` (and its ``config``); reads only the frames row
+        groups that may hold its episode."""
+        config, shard, row = self._find(sample_id)
+        dec = Decode() if decode is True else (decode or None)
+        if "images" in row:
+            blobs = [im["bytes"] for im in row.pop("images")]
+            row["images"] = blobs if dec is None else [
+                decode_image(b, dec, f"{self.root}: an image of sample {sample_id}") for b in blobs]
+        else:
+            row["images"] = ShardFrames(self.root, shard, dec).get(row["frames"], sample_id)
+        row["config"] = config
+        return row

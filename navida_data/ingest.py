@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from navida_data import layout
+from navida_data.dataset_dir import writing
 from navida_data.engine import default_workers, ordered_map, tracked
 from navida_data.errors import ConfigError, DatasetError, InputError, NavidaError, TooManyRejects
 from navida_data.manifest import load_manifest, save_manifest
@@ -26,6 +27,7 @@ from navida_data.schemas import to_table
 from navida_data.shards import (
     ShardWriter,
     WriterConfig,
+    file_matches,
     remove_shard_files,
     remove_stale_tmp,
     write_bytes_atomic,
@@ -140,12 +142,7 @@ class _ShardState:
 def _valid_record(root: Path, rec: dict[str, Any], key: str) -> bool:
     if rec.get("key") != key:
         return False
-    for files in rec["files"].values():
-        for f in files:
-            p = root / f["path"]
-            if not p.exists() or p.stat().st_size != f["bytes"]:
-                return False
-    return True
+    return all(file_matches(root, f) for files in rec["files"].values() for f in files)
 
 
 def _resume_records(root: Path, key: str) -> list[dict[str, Any]]:
@@ -164,22 +161,45 @@ def _resume_records(root: Path, key: str) -> list[dict[str, Any]]:
     return out
 
 
-def prepare_out(root: Path, overwrite: bool) -> None:
-    """Refuse to mix datasets: ``root`` must be new, resumable, or explicitly overwritten."""
-    if overwrite and root.exists():
-        shutil.rmtree(root)
-    root.mkdir(parents=True, exist_ok=True)
+def _changes(old: dict[str, Any], source: Source, cfg: IngestConfig) -> list[str]:
+    """What differs between a recorded ingest stage and this one (for the refusal message)."""
+    def flat(doc: Any, prefix: str) -> dict[str, Any]:
+        if isinstance(doc, dict):
+            return {k: v for key, val in doc.items() for k, v in flat(val, f"{prefix}.{key}").items()}
+        return {prefix: doc}
+
+    before = {**flat(old.get("source", {}), "source"), **flat(old.get("inputs", {}), "input"),
+              **flat(old.get("config", {}).get("writer", {}), "shards"),
+              "shards.max_episodes": old.get("config", {}).get("max_episodes")}
+    after = {**flat(source.config(), "source"), **flat(source.fingerprints(), "input"),
+             **flat(asdict(cfg.writer), "shards"), "shards.max_episodes": cfg.max_episodes}
+    out = []
+    for k in sorted(set(before) | set(after)):
+        if before.get(k) != after.get(k):
+            out.append(f"{k} changed (the file's contents)" if k.startswith("input.")
+                       else f"{k} {before.get(k)!r} -> {after.get(k)!r}")
+    return out or ["the ingest key changed"]
 
 
 def run_ingest(source: Source, root: Path, cfg: IngestConfig, overwrite: bool = False) -> IngestResult:
-    """Ingest ``source`` into ``root``; resumes an interrupted ingest of the same input and config."""
-    prepare_out(root, overwrite)
+    """Ingest ``source`` into ``root``; resumes an interrupted ingest of the same input and config.
+
+    ``root`` must be new, empty or a dataset; the whole ingest holds the dataset's writer lock (see
+    :mod:`navida_data.dataset_dir`). ``overwrite`` replaces what the dataset owns.
+    """
+    with writing(root, overwrite):
+        return _ingest_locked(source, root, cfg)
+
+
+def _ingest_locked(source: Source, root: Path, cfg: IngestConfig) -> IngestResult:
     key = _key(source, cfg)
     m = load_manifest(root, required=False)
     old = m["stages"].get("ingest")
     if old and old.get("key") != key:
-        raise DatasetError(f"{root} already holds a dataset ingested from another input or config; "
-                           f"pass --overwrite to replace it, or choose another --out")
+        stages = [s for s in layout.STAGES if s in m["stages"]]
+        raise DatasetError(f"{root} holds a dataset ingested from another input or config "
+                           f"({'; '.join(_changes(old, source, cfg))}); replacing it removes its stages "
+                           f"{', '.join(stages)}: pass --overwrite to do that, or choose another --out")
     remove_stale_tmp(root, layout.STAGE_TABLES["ingest"])
     done = _resume_records(root, key)
     # anything after the resumable prefix is stale
@@ -245,7 +265,10 @@ def _finish(root: Path, source: Source, cfg: IngestConfig, key: str, records: li
         raise NavidaError(f"ingest counts do not add up: {n_input} != {ingested} + {len(rejects)}")
     frames_expected = bool(result.frames) or "missing_frames" in reasons
     exceeded = n_input > 0 and len(counted) / n_input > cfg.max_reject_fraction
-    m["stages"] = {"ingest": {
+    # stages built on this very ingest (same key) stay; anything else downstream is stale
+    kept = {s: st for s, st in m["stages"].items()
+            if s != "ingest" and st.get("upstream", {}).get("ingest") == key}
+    m["stages"] = {**kept, "ingest": {
         "complete": not exceeded, "key": key, "source": source.config(), "inputs": source.fingerprints(),
         "config": {"max_episodes": cfg.max_episodes, "writer": asdict(cfg.writer),
                    "max_reject_fraction": cfg.max_reject_fraction, "strict": cfg.strict},
@@ -258,6 +281,8 @@ def _finish(root: Path, source: Source, cfg: IngestConfig, key: str, records: li
         "files": {t: [f for rec in records for f in rec["files"][t]] for t in layout.STAGE_TABLES["ingest"]},
     }}
     for stage in layout.DOWNSTREAM["ingest"]:
+        if stage in kept:
+            continue
         for t in layout.STAGE_TABLES[stage]:
             shutil.rmtree(root / t, ignore_errors=True)
         shutil.rmtree(root / layout.PROGRESS_DIR / stage, ignore_errors=True)

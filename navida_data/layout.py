@@ -32,3 +32,15 @@ def shard_of(path: Path) -> int:
     if m is None:
         raise ValueError(f"not a shard file name: {path.name}")
     return int(m.group(1))
+
+LOCK = ".navida-data.lock"
+TMP_RE = re.compile(r"\.tmp-\d+$")
+OWNED = frozenset({MANIFEST, CARD, REJECTS, PROGRESS_DIR, LOCK, *TABLES})
+"""What a dataset directory owns at its top level: ``--overwrite`` removes these (and their
+temporary files) and refuses when anything else is there. A new file or table a stage writes
+must be added here."""
+
+
+def is_owned(name: str) -> bool:
+    """Whether a top-level entry ``name`` belongs to the dataset (an owned name or its temporary file)."""
+    return TMP_RE.sub("", name) in OWNED

@@ -59,6 +59,18 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
+def file_matches(root: Path, rec: dict[str, Any]) -> bool:
+    """Whether the file a progress record lists (path, bytes, sha256) is on disk unchanged: what a
+    resume checks before keeping a shard (hashing is cheap next to rebuilding it)."""
+    p = root / rec["path"]
+    try:
+        if not p.is_file() or p.stat().st_size != rec["bytes"]:
+            return False
+        return sha256_file(p) == rec["sha256"]
+    except OSError:
+        return False
+
+
 def _tmp_name(path: Path) -> Path:
     return path.with_name(f"{path.name}.tmp-{os.getpid()}")
 

@@ -17,9 +17,10 @@ from pathlib import Path
 from typing import Any
 
 from navida_data import layout
+from navida_data.dataset_dir import dataset_lock
 from navida_data.engine import default_workers, ordered_map, tracked
 from navida_data.manifest import load_manifest, require_stage, save_manifest, shard_ids
-from navida_data.shards import FileRecord, remove_shard_files, remove_stale_tmp, write_json_atomic
+from navida_data.shards import FileRecord, file_matches, remove_shard_files, remove_stale_tmp, write_json_atomic
 
 ShardFn = Callable[[Path, int, Any], tuple[dict[str, list[FileRecord]], dict[str, int]]]
 UPSTREAM = {"chunk": ("ingest",), "ids": ("ingest", "chunk"), "vln": ("ingest", "chunk")}
@@ -56,11 +57,8 @@ def _load_record(root: Path, stage: str, shard: int, key: str) -> dict[str, Any]
         return None
     if rec.get("key") != key:
         return None
-    for fs in rec["files"].values():
-        for f in fs:
-            q = root / f["path"]
-            if not q.exists() or q.stat().st_size != f["bytes"]:
-                return None
+    if not all(file_matches(root, f) for fs in rec["files"].values() for f in fs):
+        return None
     return rec
 
 
@@ -74,7 +72,14 @@ def clear_stage(root: Path, stage: str) -> None:
 
 def run_stage(root: Path, stage: str, params: Any, fn: ShardFn, workers: int = 0,
               desc: str | None = None) -> dict[str, Any]:
-    """Run ``fn`` over every shard of the dataset at ``root``; returns the stage's manifest entry."""
+    """Run ``fn`` over every shard of the dataset at ``root``; returns the stage's manifest entry.
+    The whole stage holds the dataset's writer lock (see :mod:`navida_data.dataset_dir`)."""
+    load_manifest(root)  # a dataset, before anything is created in it
+    with dataset_lock(root):
+        return _run_locked(root, stage, params, fn, workers, desc)
+
+
+def _run_locked(root: Path, stage: str, params: Any, fn: ShardFn, workers: int, desc: str | None) -> dict[str, Any]:
     m = load_manifest(root)
     upstream = {u: require_stage(m, root, u, HINTS.get(u, u))["key"] for u in UPSTREAM[stage]}
     config = asdict(params) if is_dataclass(params) and not isinstance(params, type) else dict(params)

@@ -57,7 +57,7 @@ def test_interrupted_ingest_resumes_to_the_same_bytes(tmp_path):
     run_ingest(SyntheticSource(CFG), a, IngestConfig(workers=1, max_episodes=3))
     with pytest.raises(KeyboardInterrupt):
         run_ingest(Interrupted(CFG, at=5), b, IngestConfig(workers=1, max_episodes=3))
-    assert not (b / layout.MANIFEST).exists()
+    assert "ingest" not in load_manifest(b)["stages"]  # claimed as a dataset, ingest not recorded
     assert len(list((b / layout.PROGRESS_DIR / "ingest").glob("*.json"))) == 1
     assert not list(b.rglob("*.tmp-*"))
     res = run_ingest(SyntheticSource(CFG), b, IngestConfig(workers=1, max_episodes=3))

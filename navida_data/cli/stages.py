@@ -58,16 +58,18 @@ def build(pipeline: Annotated[Path, typer.Argument(help="Pipeline config (TOML).
 
     from navida_data.chunking import run_chunk
     from navida_data.cli.ingest import run_and_report
+    from navida_data.dataset_dir import writing
     from navida_data.pipeline import load_pipeline
     from navida_data.samples.ids import run_build_ids
     from navida_data.samples.vln import run_build_vln
 
-    pl = load_pipeline(pipeline)
+    pl = load_pipeline(pipeline)  # the whole file is validated before any work
     w = pl.workers if workers < 0 else workers
-    run_and_report(pl.source, out, replace(pl.ingest, workers=w), overwrite)
-    stage_summary(f"chunk → {out}", run_chunk(out, pl.chunk, w))
-    if pl.ids is not None:
-        stage_summary(f"build-ids → {out}", run_build_ids(out, pl.ids, w))
-    if pl.vln is not None:
-        stage_summary(f"build-vln → {out}", run_build_vln(out, pl.vln, w))
+    with writing(out, overwrite):  # one writer lock for every stage
+        run_and_report(pl.source, out, replace(pl.ingest, workers=w), overwrite=False)
+        stage_summary(f"chunk → {out}", run_chunk(out, pl.chunk, w))
+        if pl.ids is not None:
+            stage_summary(f"build-ids → {out}", run_build_ids(out, pl.ids, w))
+        if pl.vln is not None:
+            stage_summary(f"build-vln → {out}", run_build_vln(out, pl.vln, w))
     console.print(f"[green]built {out}[/green] from {pipeline}")

@@ -1,17 +1,37 @@
-"""``build PIPELINE.toml``: every stage from one declarative config.
+"""``build PIPELINE.toml``: every stage from one declarative config, validated whole before any work.
 
-Sections: ``[ingest]`` (``source`` plus the source's options, ``[ingest.shards]`` sizes,
-``max_reject_fraction``, ``strict``), ``[chunk]`` (HPAC), ``[ids]`` and ``[vln]`` (samples;
-leave a section out to skip that stage) and ``[engine]`` (``workers``). Relative input paths are
-relative to the pipeline file.
+Sections: ``[ingest]`` (``source`` plus the source's options, ``strict``,
+``max_reject_fraction``, and the ``[ingest.shards]`` sizes), ``[chunk]`` (HPAC), ``[ids]`` and
+``[vln]`` (samples; leave a section out to skip that stage) and ``[engine]`` (``workers``).
+Relative input paths are relative to the pipeline file.
+
+The file is checked with pydantic models in strict mode before anything runs: an unknown section
+or key, a value of the wrong type (``embed_images = "no"``, ``workers = "two"``), out of range
+(``max_episodes = 0``, ``max_bytes = -1``), not finite, a missing required key or an input path
+that does not exist is a one-line :class:`ConfigError` naming the file, the section and key and
+what was expected, e.g. ``p.toml [ingest.shards] max_bytes: expected an integer >= 1, got -1``.
+
+Adding a key:
+
+* to a stage or the shard sizes: add the field to its config dataclass (``HPACConfig``,
+  ``IDSConfig``, ``VLNConfig``, ``WriterConfig``, ...) AND to the section's model below, with its
+  type and constraints (``PosInt``, ``Field(ge=..., le=...)``). Keys map by name; a key left out of
+  the file keeps the dataclass default (models carry no defaults of their own: ``None`` means
+  unset). ``tests/test_pipeline.py`` fails when a dataclass field has no key.
+* to ``[engine]``: add it to :class:`EngineSection` and read it in :func:`load_pipeline`.
+* a new source: a model subclassing :class:`IngestSection` with ``source: Literal["name"]`` and the
+  source's options (``InputFile`` / ``InputDir`` for paths: checked to exist), added to
+  :data:`SOURCES`, and its constructor in :mod:`navida_data.sources.registry`.
 """
 
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from navida_data.errors import ConfigError
 from navida_data.grammar import Style
@@ -33,55 +53,265 @@ class Pipeline:
     workers: int
 
 
-def _take(cls: type, section: dict[str, Any], where: str) -> Any:
-    names = {f.name for f in fields(cls)}
-    unknown = set(section) - names
-    if unknown:
-        raise ConfigError(f"{where}: unknown keys {sorted(unknown)}; allowed: {sorted(names)}")
+class _PathKind:
+    def __init__(self, kind: str) -> None:
+        self.kind = kind
+
+
+PosInt = Annotated[int, Field(ge=1)]
+NonNegInt = Annotated[int, Field(ge=0)]
+Fraction = Annotated[float, Field(ge=0.0, le=1.0)]
+InputFile = Annotated[str, Field(min_length=1), _PathKind("file")]
+InputDir = Annotated[str, Field(min_length=1), _PathKind("dir")]
+StyleKey = Annotated[Style, Field(strict=False)]  # TOML gives a string; strict mode would want the enum
+
+
+class Section(BaseModel):
+    """A pipeline table: unknown keys are errors, types are exact (no "yes" for true, no 8.5 for 8)."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
+
+    def given(self) -> dict[str, Any]:
+        """The keys the file set (the others keep the config dataclass's default)."""
+        return {k: getattr(self, k) for k in self.model_fields_set}
+
+
+class ShardsSection(Section):
+    """``[ingest.shards]``: ``max_episodes`` (IngestConfig) and the WriterConfig sizes."""
+
+    max_episodes: PosInt | None = None
+    max_rows: PosInt | None = None
+    max_bytes: PosInt | None = None
+    row_group_bytes: PosInt | None = None
+
+
+class IngestSection(Section):
+    """Keys every ``[ingest]`` has, whatever the source."""
+
+    source: str
+    strict: bool | None = None
+    max_reject_fraction: Fraction | None = None
+    shards: ShardsSection | None = None
+
+
+class ImageChecks(IngestSection):
+    max_pixels: PosInt | None = None
+    verify_images: bool | None = None
+
+
+class SyntheticIngest(IngestSection):
+    source: Literal["synthetic"]
+    episodes: PosInt | None = None
+    seed: int | None = None
+    episodes_per_scene: PosInt | None = None
+    instructions_per_episode: PosInt | None = None
+    val_every: NonNegInt | None = None
+
+
+class NavidaIngest(ImageChecks):
+    source: Literal["navida"]
+    annotations: InputFile
+    images: InputDir
+    dataset_name: Annotated[str, Field(min_length=1)] | None = None
+
+
+class StreamVLNIngest(ImageChecks):
+    source: Literal["streamvln"]
+    annotations: InputFile
+    root: InputDir
+
+
+class VLNCEIngest(ImageChecks):
+    source: Literal["vlnce"]
+    episodes: InputFile
+    gt: InputFile
+    frames: InputDir | None = None
+    languages: list[str] | None = None
+    turn_deg: Annotated[float, Field(gt=0.0, le=180.0)] | None = None
+    forward_m: Annotated[float, Field(gt=0.0)] | None = None
+
+
+SOURCES: dict[str, type[IngestSection]] = {
+    "synthetic": SyntheticIngest, "navida": NavidaIngest, "streamvln": StreamVLNIngest, "vlnce": VLNCEIngest}
+"""``[ingest] source = NAME`` -> the model of that source's ``[ingest]`` table."""
+
+
+class ChunkSection(Section):
+    p: Fraction | None = None
+    n: PosInt | None = None
+    max_units: Annotated[int, Field(ge=1, le=3)] | None = None
+    seed: int | None = None
+    shared_chunking: bool | None = None
+
+
+class IDSSection(Section):
+    embed_images: bool | None = None
+    style: StyleKey | None = None
+
+
+class VLNSection(Section):
+    embed_images: bool | None = None
+    style: StyleKey | None = None
+    history: Annotated[int, Field(ge=2)] | None = None
+
+
+class EngineSection(Section):
+    workers: NonNegInt | None = None
+
+
+SECTIONS: dict[str, type[Section] | None] = {
+    "ingest": None, "chunk": ChunkSection, "ids": IDSSection, "vln": VLNSection, "engine": EngineSection}
+"""The pipeline's sections (``ingest``'s model depends on its source)."""
+
+_EXPECTED = {
+    "bool_type": "expected true or false", "int_type": "expected an integer", "float_type": "expected a number",
+    "string_type": "expected a string", "list_type": "expected a list", "finite_number": "expected a finite number",
+    "int_from_float": "expected an integer", "missing": "missing; it is required",
+}
+
+
+_BOUNDS = {"greater_than_equal": ">=", "greater_than": ">", "less_than_equal": "<=", "less_than": "<"}
+
+
+def _describe(err: dict[str, Any], key: str, owner: type[BaseModel]) -> str:
+    """One pydantic error about ``key`` of ``owner`` as ``key: what was expected, got VALUE``."""
+    typ, ctx = err["type"], err.get("ctx") or {}
+    if typ == "extra_forbidden":
+        what = f"unknown key (allowed: {', '.join(sorted(owner.model_fields))})"
+    elif typ == "model_type":
+        what = "expected a table"
+    elif typ in _BOUNDS:
+        bound = next(iter(ctx.values()), "?")
+        what = f"expected {'an integer' if isinstance(bound, int) else 'a number'} {_BOUNDS[typ]} {bound}"
+    elif typ in ("enum", "literal_error"):
+        what = f"expected one of {ctx.get('expected', '?')}"
+    elif typ in _EXPECTED:
+        what = _EXPECTED[typ]
+    else:
+        what = str(err["msg"]).replace("Input should be", "expected")
+    if typ != "missing":
+        what += f", got {err['input']!r}"
+    return f"{key}: {what}"
+
+
+def _split_loc(model: type[BaseModel], loc: tuple[Any, ...]) -> tuple[list[str], str, type[BaseModel]]:
+    """(sub-tables, key, the model holding the key) of an error location: a key of a sub-table is
+    named with its table (``[ingest.shards] max_bytes``), a list item by index (``languages[1]``)."""
+    tables: list[str] = []
+    i = 0
+    while i < len(loc) - 1:
+        ann = model.model_fields[str(loc[i])].annotation if str(loc[i]) in model.model_fields else None
+        sub = [c for c in (ann, *getattr(ann, "__args__", ())) if isinstance(c, type) and issubclass(c, BaseModel)]
+        if not sub:
+            break
+        tables.append(str(loc[i]))
+        model = sub[0]
+        i += 1
+    key = str(loc[i]) + "".join(f"[{x}]" if isinstance(x, int) else f".{x}" for x in loc[i + 1:])
+    return tables, key, model
+
+
+def _validate(model: type[Section], doc: Any, path: Path, section: str) -> Section:
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{path} [{section}]: expected a table, got {doc!r}")
     try:
-        return cls(**section)
-    except TypeError as e:
-        raise ConfigError(f"{where}: {e}") from e
+        return model.model_validate(doc)
+    except ValidationError as e:
+        parts = []
+        for err in e.errors():
+            tables, key, owner = _split_loc(model, tuple(err["loc"]))
+            parts.append(f"[{'.'.join([section, *tables])}] {_describe(dict(err), key, owner)}")
+        raise ConfigError(f"{path} " + "; ".join(parts)) from None
+
+
+def _check_paths(sec: Section, path: Path, section: str) -> None:
+    for name, info in type(sec).model_fields.items():
+        kinds = [m.kind for m in info.metadata if isinstance(m, _PathKind)]
+        ann = info.annotation
+        for arg in getattr(ann, "__args__", ()):  # Optional[InputDir]
+            kinds += [m.kind for m in getattr(arg, "__metadata__", ()) if isinstance(m, _PathKind)]
+        value = getattr(sec, name)
+        if not kinds or value is None:
+            continue
+        p = path.parent / value
+        ok = p.is_file() if kinds[0] == "file" else p.is_dir()
+        if not ok:
+            raise ConfigError(f"{path} [{section}] {name}: no such {'file' if kinds[0] == 'file' else 'directory'} "
+                              f"{value!r} (resolved relative to the pipeline file: {p})")
+
+
+def _build(cls: type, sec: Section | None, path: Path, section: str, **extra: Any) -> Any:
+    """The config dataclass of a validated section (its own checks, if any fail, named likewise)."""
+    try:
+        return cls(**(sec.given() if sec is not None else {}), **extra)
+    except (ConfigError, ValueError, TypeError) as e:
+        raise ConfigError(f"{path} [{section}]: {e}") from None
 
 
 def make_source(spec: dict[str, Any], where: str, base: Path = Path(".")) -> Source:
+    """A source from a validated ``[ingest]`` table's source keys (``source`` plus its options)."""
     spec = dict(spec)
     kind = spec.pop("source", None)
     if kind == "synthetic":
         from navida_data.sources.synthetic import SyntheticConfig, SyntheticSource
 
-        return SyntheticSource(_take(SyntheticConfig, spec, where))
+        try:
+            return SyntheticSource(SyntheticConfig(**spec))
+        except (ConfigError, TypeError) as e:
+            raise ConfigError(f"{where}: {e}") from None
     from navida_data.sources import registry
 
     return registry.make(kind, spec, where, base)
 
 
+def _ingest(doc: Any, path: Path) -> IngestSection:
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{path} [ingest]: expected a table, got {doc!r}")
+    kind = doc.get("source")
+    if kind is None:
+        raise ConfigError(f"{path} [ingest] source: missing; expected one of {', '.join(map(repr, SOURCES))}")
+    if kind not in SOURCES:
+        raise ConfigError(f"{path} [ingest] source: unknown source {kind!r}; known: {list(SOURCES)}")
+    sec = _validate(SOURCES[kind], doc, path, "ingest")
+    assert isinstance(sec, IngestSection)
+    _check_paths(sec, path, "ingest")
+    return sec
+
+
 def load_pipeline(path: Path) -> Pipeline:
+    """Read and validate the whole pipeline file; nothing runs before it is known to be valid."""
     try:
         doc = tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such pipeline file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{path}: cannot read the pipeline file: {e}") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: invalid TOML: {e}") from e
-    if "ingest" not in doc or "chunk" not in doc:
-        raise ConfigError(f"{path}: a pipeline needs [ingest] and [chunk] sections")
-    ing = dict(doc["ingest"])
-    shards = ing.pop("shards", {})
-    icfg: dict[str, Any] = {k: ing.pop(k) for k in ("strict", "max_reject_fraction") if k in ing}
+    unknown = [k for k in doc if k not in SECTIONS]
+    if unknown:
+        raise ConfigError(f"{path}: unknown section {', '.join(f'[{k}]' for k in unknown)}; allowed sections: "
+                          f"{', '.join(f'[{k}]' for k in SECTIONS)}")
+    for need in ("ingest", "chunk"):
+        if need not in doc:
+            raise ConfigError(f"{path}: a pipeline needs [ingest] and [chunk] sections; [{need}] is missing")
+    ing = _ingest(doc["ingest"], path)
+    secs: dict[str, Section | None] = {}
+    for name, model in SECTIONS.items():
+        if model is not None and name in doc:
+            secs[name] = _validate(model, doc[name], path, name)
+    engine = secs.get("engine")
+    workers = (engine.given().get("workers", 0) if engine is not None else 0)
+    shards = ing.shards.given() if ing.shards is not None else {}
     max_episodes = shards.pop("max_episodes", None)
-    writer = _take(WriterConfig, shards, f"{path} [ingest.shards]")
-    workers = int(doc.get("engine", {}).get("workers", 0))
-    ingest = IngestConfig(workers=workers, writer=writer, **icfg,
-                          **({"max_episodes": max_episodes} if max_episodes else {}))
-    source = make_source(ing, f"{path} [ingest]", path.parent)
-    chunk = _take(HPACConfig, doc["chunk"], f"{path} [chunk]")
-
-    def samples(name: str, cls: type) -> Any:
-        if name not in doc:
-            return None
-        sec = dict(doc[name])
-        if "style" in sec:
-            sec["style"] = Style(sec["style"])
-        return _take(cls, sec, f"{path} [{name}]")
-
-    return Pipeline(source, ingest, chunk, samples("ids", IDSConfig), samples("vln", VLNConfig), workers)
+    writer = _build(WriterConfig, None, path, "ingest.shards", **shards)
+    icfg = {k: v for k, v in ing.given().items() if k in ("strict", "max_reject_fraction")}
+    ingest = _build(IngestConfig, None, path, "ingest", workers=workers, writer=writer, **icfg,
+                    **({"max_episodes": max_episodes} if max_episodes is not None else {}))
+    common = set(IngestSection.model_fields) - {"source"}
+    spec = {k: v for k, v in ing.given().items() if k not in common}
+    source = make_source(spec, f"{path} [ingest]", path.parent)
+    chunk = _build(HPACConfig, secs.get("chunk"), path, "chunk")
+    ids = _build(IDSConfig, secs["ids"], path, "ids") if "ids" in secs else None
+    vln = _build(VLNConfig, secs["vln"], path, "vln") if "vln" in secs else None
+    return Pipeline(source, ingest, chunk, ids, vln, workers)

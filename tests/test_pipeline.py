@@ -17,7 +17,7 @@ def test_default_pipeline_loads():
 def test_unknown_keys_and_sources_are_named(tmp_path):
     p = tmp_path / "p.toml"
     p.write_text('[ingest]\nsource = "synthetic"\nepisodes = 3\n[chunk]\np = 0.7\nq = 1\n')
-    with pytest.raises(ConfigError, match=r"\[chunk\]: unknown keys \['q'\]"):
+    with pytest.raises(ConfigError, match=r"p.toml \[chunk\] q: unknown key \(allowed: max_units, n, p, seed"):
         load_pipeline(p)
     p.write_text('[ingest]\nsource = "lidar"\n[chunk]\n')
     with pytest.raises(ConfigError, match="unknown source 'lidar'"):
@@ -47,3 +47,86 @@ def test_vlnce_pipeline_resolves_paths_relative_to_the_file(tmp_path):
     assert pl.source.cfg.episodes.resolve() == (R2R_VAL_SEEN / "val_seen.json.gz").resolve()
     assert pl.ids is None and pl.vln is None
     assert Path(__file__).resolve().parents[1].joinpath("pipelines", "r2r_val_seen.toml").exists()
+
+
+BASE = '[ingest]\nsource = "synthetic"\nepisodes = 3\n'
+
+
+@pytest.mark.parametrize(("body", "expected"), [
+    (BASE + "[chunk]\n[vnl]\nhistory = 8\n", r"p.toml: unknown section \[vnl\]; allowed sections: \[ingest\]"),
+    (BASE + '[chunk]\n[ids]\nembed_images = "no"\n', r"p.toml \[ids\] embed_images: expected true or false, got 'no'"),
+    (BASE + '[chunk]\n[engine]\nworkers = "two"\n', r"p.toml \[engine\] workers: expected an integer, got 'two'"),
+    (BASE + '[chunk]\n[vln]\nstyle = "fancy"\n', r"p.toml \[vln\] style: expected one of 'navida', 'navila' or "
+                                               r"'streamvln', got 'fancy'"),
+    (BASE + '[ingest.shards]\nmax_episodes = 0\n[chunk]\n',
+     r"\[ingest.shards\] max_episodes: expected an integer >= 1, got 0"),
+    (BASE + '[ingest.shards]\nmax_bytes = -1\n[chunk]\n',
+     r"\[ingest.shards\] max_bytes: expected an integer >= 1, got -1"),
+    (BASE + 'max_reject_fraction = "high"\n[chunk]\n',
+     r"\[ingest\] max_reject_fraction: expected a number, got 'high'"),
+    (BASE + 'shards = 5\n[chunk]\n', r"\[ingest\] shards: expected a table, got 5"),
+    ('[ingest]\nepisodes = 3\n[chunk]\n', r"\[ingest\] source: missing; expected one of 'synthetic', 'navida'"),
+    (BASE + '[chunk]\n[vln]\nhistory = 8.5\n', r"\[vln\] history: expected an integer, got 8.5"),
+    (BASE + '[chunk]\n[vln]\nhistory = 1\n', r"\[vln\] history: expected an integer >= 2, got 1"),
+    (BASE + '[chunk]\np = nan\n', r"\[chunk\] p: expected a finite number, got nan"),
+    (BASE + '[chunk]\np = 1.5\n', r"\[chunk\] p: expected a number <= 1.0, got 1.5"),
+    (BASE + 'episodes_per_scen = 3\n[chunk]\n', r"\[ingest\] episodes_per_scen: unknown key \(allowed: episodes, "),
+    ('[ingest]\nsource = "navida"\nannotations = "a.jsonl"\nimages = "."\n[chunk]\n',
+     r"\[ingest\] annotations: no such file 'a.jsonl' \(resolved relative to the pipeline file"),
+    ('[ingest]\nsource = "vlnce"\nepisodes = "p.toml"\ngt = "p.toml"\nlanguages = ["en", 3]\n[chunk]\n',
+     r"\[ingest\] languages\[1\]: expected a string, got 3"),
+    ('[ingest]\nsource = "vlnce"\nepisodes = "p.toml"\ngt = "p.toml"\nturn_deg = 0\n[chunk]\n',
+     r"\[ingest\] turn_deg: expected a number > 0.0, got 0"),
+])
+def test_the_whole_file_is_validated_with_the_key_and_the_expectation_named(tmp_path, body, expected):
+    p = tmp_path / "p.toml"
+    p.write_text(body)
+    with pytest.raises(ConfigError, match=expected) as e:
+        load_pipeline(p)
+    assert "\n" not in str(e.value) and str(p) in str(e.value) and "--" not in str(e.value)
+
+
+def test_valid_values_reach_the_configs_and_unset_keys_keep_the_defaults(tmp_path):
+    p = tmp_path / "p.toml"
+    p.write_text(BASE + 'strict = true\nmax_reject_fraction = 0.5\n[ingest.shards]\nmax_episodes = 2\nmax_bytes = 9\n'
+                 '[chunk]\np = 1\n[ids]\nstyle = "navila"\n[vln]\nembed_images = true\n[engine]\nworkers = 2\n')
+    pl = load_pipeline(p)
+    assert (pl.ingest.strict, pl.ingest.max_reject_fraction, pl.ingest.max_episodes) == (True, 0.5, 2)
+    assert pl.ingest.writer.max_bytes == 9 and pl.ingest.writer.max_rows == 1_000_000
+    assert pl.chunk.p == 1.0 and pl.chunk.n == 3 and pl.workers == 2 and pl.ingest.workers == 2
+    assert pl.ids is not None and pl.ids.style == "navila" and pl.vln is not None and pl.vln.embed_images
+
+
+def test_every_config_field_has_a_pipeline_key():
+    """Adding a field to a stage's config dataclass needs its key in the section's model (pipeline.py)."""
+    from dataclasses import fields
+
+    from navida_data import pipeline as pl
+    from navida_data.sources.navida import NavidaConfig
+    from navida_data.sources.streamvln import StreamVLNConfig
+    from navida_data.sources.synthetic import SyntheticConfig
+    from navida_data.sources.vlnce import VLNCEConfig
+
+    pairs = [(pl.HPACConfig, pl.ChunkSection), (pl.IDSConfig, pl.IDSSection), (pl.VLNConfig, pl.VLNSection),
+             (pl.WriterConfig, pl.ShardsSection), (SyntheticConfig, pl.SyntheticIngest),
+             (NavidaConfig, pl.NavidaIngest), (StreamVLNConfig, pl.StreamVLNIngest), (VLNCEConfig, pl.VLNCEIngest)]
+    for cls, model in pairs:
+        keys = set(model.model_fields)
+        if "max_pixels" in keys:  # the keys max_pixels and verify_images make the field check (FrameCheck)
+            keys.add("check")
+        missing = {f.name for f in fields(cls)} - keys
+        assert not missing, f"{cls.__name__} fields {missing} have no key in pipeline.{model.__name__}"
+    ingest_keys = set(pl.IngestSection.model_fields) | {"max_episodes", "writer", "workers"}  # shards, [engine]
+    assert {f.name for f in fields(pl.IngestConfig)} <= ingest_keys
+
+
+def test_build_validates_before_any_work(tmp_path):
+    from typer.testing import CliRunner
+
+    from navida_data.cli.main import app
+
+    p = tmp_path / "p.toml"
+    p.write_text(BASE + "[chunk]\n[ids]\n[vln]\nhistory = 8.5\n")
+    res = CliRunner().invoke(app, ["build", str(p), "--out", str(tmp_path / "out")])
+    assert res.exit_code == 1 and "[vln] history: expected an integer" in str(res.exception)
+    assert not (tmp_path / "out").exists()

@@ -8,7 +8,7 @@ from typing import Any
 from navida_data.hpac import TASKS, Chunk, HPACConfig, chunk_episode
 from navida_data.schemas import to_table
 from navida_data.shards import FileRecord, ShardWriter, read_shard
-from navida_data.stage import run_stage
+from navida_data.stage import EngineLike, run_stage
 
 
 def chunk_rows(episode_id: str, actions: list[int], cfg: HPACConfig) -> list[dict[str, Any]]:
@@ -38,5 +38,7 @@ def chunk_shard(root: Path, shard: int, cfg: HPACConfig) -> tuple[dict[str, list
     return {"chunks": w.records}, counts
 
 
-def run_chunk(root: Path, cfg: HPACConfig, workers: int = 0) -> dict[str, Any]:
-    return run_stage(root, "chunk", cfg, chunk_shard, workers, "chunk")
+def run_chunk(root: Path, cfg: HPACConfig, engine: EngineLike = None,
+        *, workers: int | None = None) -> dict[str, Any]:
+    """``workers`` is a shorthand for a local engine with that many processes."""
+    return run_stage(root, "chunk", cfg, chunk_shard, engine if workers is None else workers, "chunk")

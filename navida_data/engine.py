@@ -1,38 +1,204 @@
-"""The local engine: an ordered, bounded parallel map with a rich progress bar.
+"""Engines: where a stage's per-shard jobs run.
 
-Results come back in input order whatever the number of workers, and at most ``4 * workers``
-items are in flight, so memory stays bounded however long the input is.
+An :class:`Engine` has one method, :meth:`Engine.map`: apply a picklable job function to jobs
+and yield the results in job order. Two implementations:
+
+- :class:`LocalEngine`: a process pool on this machine with a bounded look-ahead (at most
+  ``4 * workers`` jobs in flight, so memory stays bounded however many jobs there are). Its
+  workers exit when the main process dies, even by SIGKILL, and an error in a job stops the
+  pool cleanly.
+- :class:`RayEngine`: one Ray task per job, on a local Ray or a cluster (``RAY_ADDRESS``).
+  ``ray`` is imported only here, only when that engine is made (``pip install 'navida-data[ray]'``).
+
+Every stage takes its engine from :func:`make_engine` (``--engine``, ``--workers``, the pipeline's
+``[engine]`` table). Jobs write their own shard files (temporary name, then rename) and return small
+records, so a job that runs twice (a Ray retry after a node died) is harmless.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import signal
+import threading
+import time
 from collections import deque
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Generator, Iterable, Iterator, Sized
 from concurrent.futures import Future, ProcessPoolExecutor
-from typing import TypeVar
+from dataclasses import dataclass
+from typing import Any, Protocol, TypeVar
 
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from navida_data.errors import ConfigError
 
 T = TypeVar("T")
 R = TypeVar("R")
 
 console = Console(stderr=True)
+ENGINES = ("local", "ray")
 
 
 def default_workers() -> int:
     return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
 
 
-def _init_worker() -> None:
-    try:
-        import cv2
+class Engine(Protocol):
+    """Runs jobs; ``map(fn, jobs)`` yields ``fn(job)`` for each job, in job order."""
 
-        cv2.setNumThreads(1)
-    except ImportError:  # pragma: no cover
+    name: str
+
+    def map(self, fn: Callable[[T], R], jobs: Iterable[T]) -> Iterator[R]: ...
+
+
+@dataclass(frozen=True)
+class EngineConfig:
+    """kind: ``local`` (process pool) or ``ray``; workers: parallel jobs (0: one per core here, or
+    every CPU of the Ray cluster); address: the Ray cluster to join (default ``RAY_ADDRESS``, else a
+    local Ray is started)."""
+
+    kind: str = "local"
+    workers: int = 0
+    address: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in ENGINES:
+            raise ConfigError(f"engine must be one of {', '.join(ENGINES)}, got {self.kind!r}")
+        if self.workers < 0:
+            raise ConfigError(f"workers must be >= 0, got {self.workers}")
+
+
+def make_engine(cfg: EngineConfig | Engine | int | None = None) -> Engine:
+    """The engine for ``cfg``: an :class:`EngineConfig`, an engine (returned as is), or a number
+    of local workers (0 or None: one per core)."""
+    if cfg is None or isinstance(cfg, int):
+        return LocalEngine(cfg or 0)
+    if isinstance(cfg, EngineConfig):
+        if cfg.kind == "ray":
+            return RayEngine(cfg.workers, cfg.address)
+        return LocalEngine(cfg.workers)
+    return cfg
+
+
+def _watch_parent(parent: int) -> None:
+    while True:
+        if os.getppid() != parent:
+            os._exit(1)
+        time.sleep(0.5)
+
+
+def _worker_init(parent: int) -> None:
+    """Make a pool worker die with its parent: PR_SET_PDEATHSIG where Linux has it, and a thread
+    that watches the parent pid everywhere (also covers a parent that died before prctl)."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # pragma: no cover - not Linux
         pass
+    if os.getppid() != parent:
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="navida-parent-watch").start()
+
+
+class LocalEngine:
+    """A process pool on this machine (fork where available); ``workers <= 1`` runs in-process."""
+
+    name = "local"
+
+    def __init__(self, workers: int = 0) -> None:
+        self.workers = workers if workers > 0 else default_workers()
+
+    def map(self, fn: Callable[[T], R], jobs: Iterable[T]) -> Iterator[R]:
+        n = min(self.workers, len(jobs)) if isinstance(jobs, Sized) else self.workers
+        if n <= 1:
+            return (fn(j) for j in jobs)
+        return self._pool_map(fn, jobs, n)
+
+    @staticmethod
+    def _pool_map(fn: Callable[[T], R], jobs: Iterable[T], n: int) -> Iterator[R]:
+        ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context("spawn")
+        pool = ProcessPoolExecutor(n, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),))
+        window: deque[Future[R]] = deque()
+        clean = False
+        try:
+            for job in jobs:
+                window.append(pool.submit(fn, job))
+                if len(window) >= 4 * n:
+                    yield window.popleft().result()
+            while window:
+                yield window.popleft().result()
+            clean = True
+        finally:
+            # on an error or an abandoned iterator: drop queued jobs, let running ones finish, and
+            # join the pool here (not from a garbage-collector pass in another thread)
+            for f in window:
+                f.cancel()
+            pool.shutdown(wait=True, cancel_futures=not clean)
+
+
+class RayEngine:
+    """One Ray task per job, at most ``4 * parallelism`` in flight, results in job order.
+
+    A task that dies with its node is retried by Ray (``max_retries``); a job writes its files
+    under temporary names and renames them, so a retry is safe. An exception raised by a job is
+    re-raised here as itself (not wrapped in Ray's error), so one-line errors stay one line.
+    """
+
+    name = "ray"
+
+    def __init__(self, workers: int = 0, address: str | None = None, max_retries: int = 3) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise ConfigError("--engine ray needs Ray: pip install 'navida-data[ray]'") from None
+        self._ray = ray
+        if not ray.is_initialized():
+            address = address or os.environ.get("RAY_ADDRESS")
+            kw: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
+                                  "logging_level": "ERROR"}
+            if address:
+                ray.init(address=address, **kw)
+            else:
+                ray.init(num_cpus=workers or None, **kw)
+        cpus = int(ray.cluster_resources().get("CPU", 1))
+        self.workers = min(workers, cpus) if workers > 0 else cpus
+        self._call: Any = ray.remote(max_retries=max_retries)(_call)
+
+    def map(self, fn: Callable[[T], R], jobs: Iterable[T]) -> Iterator[R]:
+        ray = self._ray
+        window: deque[Any] = deque()
+        limit = 4 * max(self.workers, 1)
+        try:
+            for job in jobs:
+                window.append(self._call.remote(fn, job))
+                if len(window) >= limit:
+                    yield self._get(window.popleft())
+            while window:
+                yield self._get(window.popleft())
+        finally:
+            for ref in window:
+                ray.cancel(ref)
+
+    def _get(self, ref: Any) -> Any:
+        try:
+            return self._ray.get(ref)
+        except self._ray.exceptions.RayTaskError as e:
+            cause = getattr(e, "cause", None)
+            if isinstance(cause, BaseException):
+                raise cause from None
+            raise
+
+
+def _call(fn: Callable[[T], R], job: T) -> R:
+    return fn(job)
+
+
+def ordered_map(fn: Callable[[T], R], items: Iterable[T], workers: int = 1) -> Iterator[R]:
+    """``map(fn, items)`` on ``workers`` local processes, in order, with bounded look-ahead."""
+    return LocalEngine(max(workers, 1)).map(fn, items)
 
 
 def progress(desc: str) -> Progress:
@@ -41,33 +207,16 @@ def progress(desc: str) -> Progress:
                     disable=os.environ.get("NAVIDA_NO_PROGRESS") == "1")
 
 
-def ordered_map(fn: Callable[[T], R], items: Iterable[T], workers: int = 1) -> Iterator[R]:
-    """``map(fn, items)`` on ``workers`` processes, in order, with bounded look-ahead."""
-    if workers <= 1:
-        _init_worker()
-        for x in items:
-            yield fn(x)
-        return
-    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context("spawn")
-    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker) as pool:
-        window: deque[Future[R]] = deque()
-        it = iter(items)
-        try:
-            for item in it:
-                window.append(pool.submit(fn, item))
-                if len(window) >= 4 * workers:
-                    yield window.popleft().result()
-            while window:
-                yield window.popleft().result()
-        finally:
-            for f in window:
-                f.cancel()
-
-
-def tracked(results: Iterable[R], desc: str, total: int | None) -> Iterator[R]:
-    """Yield from ``results`` while a progress bar counts them."""
-    with progress(desc) as bar:
-        task = bar.add_task(desc, total=total)
-        for r in results:
-            yield r
-            bar.advance(task)
+def tracked(results: Iterable[R], desc: str, total: int | None) -> Generator[R, None, None]:
+    """Yield from ``results`` while a progress bar counts them; closes ``results`` when done or
+    abandoned, so a pool behind it is shut down at once and in this thread."""
+    try:
+        with progress(desc) as bar:
+            task = bar.add_task(desc, total=total)
+            for r in results:
+                yield r
+                bar.advance(task)
+    finally:
+        close = getattr(results, "close", None)
+        if close is not None:
+            close()

@@ -1,25 +1,29 @@
-"""The ingest stage: stream a source's episodes into episode-aligned trajectory and frame shards.
+"""The ingest stage: a source's episodes into episode-aligned trajectory and frame shards.
 
-Episodes are loaded on a process pool in input order and written by one writer, so shard
-contents never depend on the number of workers. A shard closes at an episode boundary once it
-holds ``max_rows`` frames or ``max_bytes`` of frame data (or ``max_episodes`` episodes); its
-progress record (files, input range, rejects, episode ids) is written after its files, so an
-interrupted ingest resumes after the last complete shard and ends with the same bytes.
+Planning (in the main process, a pass over the annotations and the frame directories' listings)
+gives the tasks in input order; :func:`plan_shards` assigns them to shards, closing a shard at a
+task boundary once it holds ``max_episodes`` episodes, or, where the source knows its frame files
+before loading them, ``max_rows`` frames or ``max_bytes`` of frame files. Each shard is then one job
+on the engine, like every other stage: it loads its own episodes and writes its own trajectories
+and frames files and its progress record, so frame bytes never travel between processes and the
+shards are the same whatever the engine or the number of workers. Rejects and counts are reduced
+from the shards' records in shard order. An interrupted ingest resumes: a shard whose record
+matches is kept; a changed input, frame directory or config is refused, naming what changed.
 """
 
 from __future__ import annotations
 
 import hashlib
-import itertools
 import json
 import shutil
-from collections.abc import Iterator
+from collections.abc import Sequence
+from contextlib import closing
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 from navida_data import layout
-from navida_data.engine import default_workers, ordered_map, tracked
+from navida_data.engine import Engine, EngineConfig, default_workers, make_engine, tracked
 from navida_data.errors import ConfigError, DatasetError, InputError, NavidaError, TooManyRejects
 from navida_data.manifest import load_manifest, save_manifest
 from navida_data.schemas import to_table
@@ -31,23 +35,30 @@ from navida_data.shards import (
     write_bytes_atomic,
     write_json_atomic,
 )
-from navida_data.sources.base import Episode, Loaded, Source
+from navida_data.sources.base import Episode, Loaded, Source, TaskSize, single_threaded_cv2
 
 NOT_COUNTED_AS_REJECTS = frozenset({"filtered_language"})
 """Reject kinds that are selections asked for (e.g. --languages), not bad input: they are listed
 in rejects.jsonl so every input episode is accounted for, but not held against
 --max-reject-fraction."""
 
+DEFAULT_SHARD_EPISODES = 1_000
+"""Episodes per shard at most by default: enough shards for every worker on inputs of a few
+thousand episodes, and bounded memory per job."""
+
+PLAN_FILE = "plan.json"
+
 
 @dataclass(frozen=True)
 class IngestConfig:
-    """workers: processes loading episodes; strict: fail at the first bad episode;
-    max_reject_fraction: fail when more episodes than this are rejected; shard sizes."""
+    """strict: fail at the first bad episode; max_reject_fraction: fail when more episodes than
+    this are rejected; max_episodes and writer: shard sizes. workers: a shorthand for a local
+    engine of that many processes, used only when ``run_ingest`` is given no engine."""
 
     workers: int = 0
     strict: bool = False
     max_reject_fraction: float = 0.01
-    max_episodes: int = 10_000
+    max_episodes: int = DEFAULT_SHARD_EPISODES
     writer: WriterConfig = field(default_factory=WriterConfig)
 
     def __post_init__(self) -> None:
@@ -73,14 +84,72 @@ class IngestResult:
     trajectories_without_frames: int = 0
 
 
+def plan_shards(sizes: Sequence[TaskSize], max_episodes: int, max_bytes: int | None = None,
+                max_frames: int | None = None) -> list[range]:
+    """Assign tasks (in input order) to shards: consecutive task ranges covering every task.
+
+    A shard closes before a task once it holds ``max_episodes`` episodes, or ``max_frames`` frames,
+    or ``max_bytes`` of frame files (the last two only count where a task's size is known). A
+    shard never closes before it holds an episode, so rejects known at planning join the next
+    episode's shard. No tasks give one empty shard.
+    """
+    if max_episodes < 1:
+        raise ValueError("max_episodes must be >= 1")
+    out: list[range] = []
+    start = episodes = frames = nbytes = 0
+    for i, s in enumerate(sizes):
+        full = (episodes >= max_episodes or (max_frames is not None and frames >= max_frames)
+                or (max_bytes is not None and nbytes >= max_bytes))
+        if episodes and full and s.episodes:
+            out.append(range(start, i))
+            start, episodes, frames, nbytes = i, 0, 0, 0
+        episodes += s.episodes
+        frames += s.frames or 0
+        nbytes += s.bytes or 0
+    out.append(range(start, len(sizes)))
+    return out
+
+
+def input_fingerprints(source: Source) -> dict[str, str]:
+    """The source's input files, and its frame directories' listings where it has them."""
+    frames = getattr(source, "frame_fingerprints", None)
+    return {**source.fingerprints(), **(frames() if frames is not None else {})}
+
+
+def _identity(source: Source, cfg: IngestConfig) -> dict[str, Any]:
+    return {"source": source.config(), "inputs": input_fingerprints(source), "writer": asdict(cfg.writer),
+            "max_episodes": cfg.max_episodes}
+
+
+def _key_of(identity: dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:16]
+
+
 def _key(source: Source, cfg: IngestConfig) -> str:
-    doc = {"source": source.config(), "inputs": source.fingerprints(), "writer": asdict(cfg.writer),
-           "max_episodes": cfg.max_episodes}
-    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
+    return _key_of(_identity(source, cfg))
 
 
-def _load(args: tuple[Source, Any]) -> Loaded:
-    source, task = args
+def changes(before: dict[str, Any], after: dict[str, Any]) -> list[str]:
+    """What differs between two ingest identities, one phrase per changed field."""
+    def flat(doc: Any, prefix: str) -> dict[str, Any]:
+        if isinstance(doc, dict) and doc:
+            return {k: v for key, val in doc.items()
+                    for k, v in flat(val, f"{prefix}.{key}" if prefix else key).items()}
+        return {prefix: doc}
+
+    a, b = flat(before, ""), flat(after, "")
+    out = []
+    for k in sorted(set(a) | set(b)):
+        if a.get(k) != b.get(k):
+            if k.startswith("inputs."):
+                what = "frame files (names, sizes or mtimes)" if k == "inputs.frames" else "contents"
+                out.append(f"{k[len('inputs.'):]}: {what} changed")
+            else:
+                out.append(f"{k}: {a.get(k)!r} -> {b.get(k)!r}")
+    return out or ["the ingest key changed"]
+
+
+def _load(source: Source, task: Any) -> Loaded:
     try:
         res = source.load(task)
     except InputError as e:
@@ -90,51 +159,83 @@ def _load(args: tuple[Source, Any]) -> Loaded:
     return res
 
 
-class _ShardState:
-    def __init__(self, root: Path, shard: int, input_start: int, wcfg: WriterConfig) -> None:
-        self.root, self.shard, self.input_start = root, shard, input_start
-        self.input_end = input_start
-        for t in layout.STAGE_TABLES["ingest"]:
-            remove_shard_files(root, t, shard)
-        self.frames = ShardWriter(root, "frames", shard, WriterConfig(
-            max_rows=2**62, max_bytes=2**62, row_group_bytes=wcfg.row_group_bytes))
-        self.rows: list[dict[str, Any]] = []
-        self.rejects: list[dict[str, Any]] = []
-        self.entries = 0
-        self.input_entries = 0
-        self.frame_rows = 0
-        self.frame_bytes = 0
+@dataclass(frozen=True)
+class _ShardJob:
+    """One ingest shard: tasks ``start .. start + len(tasks)`` of the plan, minus the trajectory ids
+    an earlier shard already holds (``exclude``: duplicates across shards)."""
 
-    def add(self, ep: Episode) -> None:
-        self.rows.append(ep.row)
-        if ep.frames:
-            cols: dict[str, list[Any]] = {
-                "episode_id": [ep.episode_id] * len(ep.frames), "step": [f.step for f in ep.frames],
-                "image": [f.image for f in ep.frames], "format": [f.format for f in ep.frames],
-                "width": [f.width for f in ep.frames], "height": [f.height for f in ep.frames]}
-            self.frames.write(to_table(cols, "frames"))
-            self.frame_rows += len(ep.frames)
-            self.frame_bytes += sum(len(f.image) for f in ep.frames)
+    root: Path
+    shard: int
+    start: int
+    tasks: tuple[Any, ...]
+    source: Source
+    key: str
+    strict: bool
+    row_group_bytes: int
+    exclude: tuple[str, ...] = ()
 
-    def full(self, cfg: IngestConfig) -> bool:
-        return (len(self.rows) >= cfg.max_episodes or self.frame_rows >= cfg.writer.max_rows
-                or self.frame_bytes >= cfg.writer.max_bytes)
 
-    def close(self, key: str) -> dict[str, Any]:
-        frames = self.frames.close()
-        with ShardWriter(self.root, "trajectories", self.shard, WriterConfig(max_rows=2**62, max_bytes=2**62)) as w:
-            w.write(to_table(self.rows, "trajectories"))
-        record = {"key": key, "shard": self.shard, "input_start": self.input_start, "input_end": self.input_end,
-                  "episodes": [r["episode_id"] for r in self.rows], "frames_rows": self.frame_rows,
-                  "entries": self.entries, "input_entries": self.input_entries,
-                  "rejects": self.rejects, "frameless": sum(1 for r in self.rows if r["num_frames"] == 0),
-                  "files": {"trajectories": [f.to_dict() for f in w.records],
-                            "frames": [f.to_dict() for f in frames]}}
-        write_json_atomic(layout.progress_path(self.root, "ingest", self.shard), record)
-        return record
+def _frame_columns(ep: Episode) -> dict[str, list[Any]]:
+    fs = ep.frames
+    return {"episode_id": [ep.episode_id] * len(fs), "step": [f.step for f in fs], "image": [f.image for f in fs],
+            "format": [f.format for f in fs], "width": [f.width for f in fs], "height": [f.height for f in fs]}
 
-    def abort(self) -> None:
-        self.frames.abort()
+
+def _ingest_shard(job: _ShardJob) -> dict[str, Any]:
+    """Load the shard's episodes one at a time, stream their frames to the shard's frames file,
+    write its trajectories file, then its progress record."""
+    single_threaded_cv2()
+    root, source = job.root, job.source
+    for t in layout.STAGE_TABLES["ingest"]:  # parts an interrupted run left behind
+        remove_shard_files(root, t, job.shard)
+    frames = ShardWriter(root, "frames", job.shard, WriterConfig(
+        max_rows=2**62, max_bytes=2**62, row_group_bytes=job.row_group_bytes))
+    rows: list[dict[str, Any]] = []
+    rejects: list[dict[str, Any]] = []
+    loaded: list[str] = []
+    seen = set(job.exclude)
+    entries = input_entries = frame_rows = 0
+    try:
+        for i, task in enumerate(job.tasks):
+            n_input = job.start + i
+            res = _load(source, task)
+            ep = res.episode
+            errors = list(res.rejects)
+            if ep is not None:
+                loaded.append(ep.episode_id)
+                if ep.episode_id in seen:
+                    errors += [InputError(ep.origin or source.name, f"duplicate episode id {ep.episode_id!r}", sid,
+                                          kind="duplicate") for sid in ep.row["source_episode_ids"]]
+                    ep = None
+            kept = len(ep.row["source_episode_ids"]) if ep is not None else 0
+            if kept + len(errors) != res.entries:  # pragma: no cover - a source bug, never bad input
+                raise NavidaError(f"source {source.name} accounted for {kept} + {len(errors)} of {res.entries} "
+                                  f"input episodes in task {n_input}")
+            if errors and job.strict:
+                raise errors[0]
+            if ep is not None:
+                seen.add(ep.episode_id)
+                rows.append(ep.row)
+                if ep.frames:
+                    frames.write(to_table(_frame_columns(ep), "frames"))
+                    frame_rows += len(ep.frames)
+                entries += kept
+            rejects.extend({"input_index": n_input, **e.to_record()} for e in errors)
+            input_entries += res.entries
+        frame_files = frames.close()
+    except BaseException:
+        frames.abort()
+        raise
+    with ShardWriter(root, "trajectories", job.shard, WriterConfig(max_rows=2**62, max_bytes=2**62)) as w:
+        w.write(to_table(rows, "trajectories"))
+    record = {"key": job.key, "shard": job.shard, "input_start": job.start, "input_end": job.start + len(job.tasks),
+              "episodes": [r["episode_id"] for r in rows], "loaded": loaded, "exclude": list(job.exclude),
+              "frames_rows": frame_rows, "entries": entries, "input_entries": input_entries, "rejects": rejects,
+              "frameless": sum(1 for r in rows if r["num_frames"] == 0),
+              "files": {"trajectories": [f.to_dict() for f in w.records],
+                        "frames": [f.to_dict() for f in frame_files]}}
+    write_json_atomic(layout.progress_path(root, "ingest", job.shard), record)
+    return record
 
 
 def _valid_record(root: Path, rec: dict[str, Any], key: str) -> bool:
@@ -148,20 +249,15 @@ def _valid_record(root: Path, rec: dict[str, Any], key: str) -> bool:
     return True
 
 
-def _resume_records(root: Path, key: str) -> list[dict[str, Any]]:
-    out = []
-    for k in itertools.count():
-        p = layout.progress_path(root, "ingest", k)
-        if not p.exists():
-            break
-        try:
-            rec = json.loads(p.read_text())
-        except json.JSONDecodeError:
-            break
-        if not _valid_record(root, rec, key):
-            break
-        out.append(rec)
-    return out
+def _kept_record(root: Path, key: str, shard: int, span: range) -> dict[str, Any] | None:
+    p = layout.progress_path(root, "ingest", shard)
+    try:
+        rec: dict[str, Any] = json.loads(p.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    if not _valid_record(root, rec, key) or (rec.get("input_start"), rec.get("input_end")) != (span.start, span.stop):
+        return None
+    return rec
 
 
 def prepare_out(root: Path, overwrite: bool) -> None:
@@ -171,61 +267,78 @@ def prepare_out(root: Path, overwrite: bool) -> None:
     root.mkdir(parents=True, exist_ok=True)
 
 
-def run_ingest(source: Source, root: Path, cfg: IngestConfig, overwrite: bool = False) -> IngestResult:
-    """Ingest ``source`` into ``root``; resumes an interrupted ingest of the same input and config."""
-    prepare_out(root, overwrite)
-    key = _key(source, cfg)
-    m = load_manifest(root, required=False)
+def _check_same_input(root: Path, m: dict[str, Any], identity: dict[str, Any], key: str) -> None:
+    """Refuse a dataset, finished or partial, made from another input, frame files or config."""
+    plan_path = root / layout.PROGRESS_DIR / "ingest" / PLAN_FILE
     old = m["stages"].get("ingest")
     if old and old.get("key") != key:
-        raise DatasetError(f"{root} already holds a dataset ingested from another input or config; "
-                           f"pass --overwrite to replace it, or choose another --out")
+        conf = old.get("config", {})
+        before = {"source": old.get("source", {}), "inputs": old.get("inputs", {}),
+                  "writer": conf.get("writer"), "max_episodes": conf.get("max_episodes")}
+        raise DatasetError(f"{root} already holds a dataset ingested from another input or config "
+                           f"({'; '.join(changes(before, identity))}); pass --overwrite to replace it, "
+                           f"or choose another --out")
+    if plan_path.exists():
+        try:
+            plan = json.loads(plan_path.read_text())
+        except json.JSONDecodeError:
+            plan = None
+        if isinstance(plan, dict) and plan.get("key") != key:
+            raise DatasetError(f"{root} holds a partial ingest of another input or config "
+                               f"({'; '.join(changes(plan.get('identity', {}), identity))}); resuming would mix "
+                               f"them: pass --overwrite to start over, or choose another --out")
+    write_json_atomic(plan_path, {"key": key, "identity": identity})
+
+
+def run_ingest(source: Source, root: Path, cfg: IngestConfig, overwrite: bool = False,
+               engine: Engine | EngineConfig | int | None = None) -> IngestResult:
+    """Ingest ``source`` into ``root`` on ``engine`` (default: local, ``cfg.workers``); resumes an
+    interrupted ingest of the same input and config."""
+    prepare_out(root, overwrite)
+    identity = _identity(source, cfg)
+    key = _key_of(identity)
+    m = load_manifest(root, required=False)
+    _check_same_input(root, m, identity, key)
     remove_stale_tmp(root, layout.STAGE_TABLES["ingest"])
-    done = _resume_records(root, key)
-    # anything after the resumable prefix is stale
-    for stale in sorted((root / layout.PROGRESS_DIR / "ingest").glob("shard-*.json"))[len(done):]:
+    tasks = list(source.iter_tasks())
+    sizes_of = getattr(source, "task_sizes", None)
+    sizes: list[TaskSize] = sizes_of() if sizes_of is not None else [TaskSize() for _ in tasks]
+    plan = plan_shards(sizes, cfg.max_episodes, cfg.writer.max_bytes, cfg.writer.max_rows)
+    for stale in sorted((root / layout.PROGRESS_DIR / "ingest").glob("shard-*.json"))[len(plan):]:
         stale.unlink()
-    start = done[-1]["input_end"] if done else 0
-    records = list(done)
-    seen: set[str] = {e for r in done for e in r["episodes"]}
-    tasks: Iterator[Any] = itertools.islice(source.iter_tasks(), start, None)
-    total = source.count()
-    state = _ShardState(root, len(records), start, cfg.writer)
-    results = ordered_map(_load, ((source, t) for t in tasks), cfg.resolved_workers())
-    n_input = start
-    try:
-        for res in tracked(results, f"ingest {source.name}", None if total is None else total - start):
-            ep = res.episode
-            rejects = list(res.rejects)
-            if ep is not None and ep.episode_id in seen:
-                rejects += [InputError(ep.origin or source.name, f"duplicate episode id {ep.episode_id!r}", sid,
-                                       kind="duplicate") for sid in ep.row["source_episode_ids"]]
-                ep = None
-            kept = len(ep.row["source_episode_ids"]) if ep is not None else 0
-            if kept + len(rejects) != res.entries:  # pragma: no cover - a source bug, never bad input
-                raise NavidaError(f"source {source.name} accounted for {kept} + {len(rejects)} of {res.entries} "
-                                  f"input episodes in task {n_input}")
-            if rejects and cfg.strict:
-                raise rejects[0]
-            if ep is not None:
-                if state.full(cfg) and state.rows:
-                    records.append(state.close(key))
-                    state = _ShardState(root, len(records), n_input, cfg.writer)
-                seen.add(ep.episode_id)
-                state.add(ep)
-                state.entries += kept
-            state.rejects.extend({"input_index": n_input, **e.to_record()} for e in rejects)
-            state.input_entries += res.entries
-            n_input += 1
-            state.input_end = n_input
-    except BaseException:
-        state.abort()
-        raise
-    if state.rows or state.rejects or not records:
-        records.append(state.close(key))
-    else:
-        state.abort()
-    return _finish(root, source, cfg, key, records, m, resumed=len(done))
+
+    def job(k: int, exclude: tuple[str, ...] = ()) -> _ShardJob:
+        span = plan[k]
+        return _ShardJob(root, k, span.start, tuple(tasks[span.start:span.stop]), source, key, cfg.strict,
+                         cfg.writer.row_group_bytes, exclude)
+
+    records: dict[int, dict[str, Any]] = {}
+    for k, span in enumerate(plan):
+        rec = _kept_record(root, key, k, span)
+        if rec is not None:
+            records[k] = rec
+    resumed = len(records)
+    eng = make_engine(engine if engine is not None else cfg.workers)
+    _run(eng, [job(k) for k in range(len(plan)) if k not in records], records, f"ingest {source.name}")
+    # a trajectory id that an earlier shard holds is a duplicate: its shard is rewritten without it
+    # (rare; the same result as a single pass in input order)
+    seen: set[str] = set()
+    redo = []
+    for k in range(len(plan)):
+        need = tuple(sorted(set(records[k]["loaded"]) & seen))
+        seen.update(records[k]["loaded"])
+        if need != tuple(records[k]["exclude"]):
+            redo.append(job(k, need))
+    _run(eng, redo, records, f"ingest {source.name} (duplicates)")
+    return _finish(root, source, cfg, key, [records[k] for k in range(len(plan))], m, resumed=resumed)
+
+
+def _run(engine: Engine, jobs: list[_ShardJob], records: dict[int, dict[str, Any]], desc: str) -> None:
+    if not jobs:
+        return
+    with closing(tracked(engine.map(_ingest_shard, jobs), desc, len(jobs))) as results:
+        for rec in results:
+            records[rec["shard"]] = rec
 
 
 def _finish(root: Path, source: Source, cfg: IngestConfig, key: str, records: list[dict[str, Any]],
@@ -246,7 +359,7 @@ def _finish(root: Path, source: Source, cfg: IngestConfig, key: str, records: li
     frames_expected = bool(result.frames) or "missing_frames" in reasons
     exceeded = n_input > 0 and len(counted) / n_input > cfg.max_reject_fraction
     m["stages"] = {"ingest": {
-        "complete": not exceeded, "key": key, "source": source.config(), "inputs": source.fingerprints(),
+        "complete": not exceeded, "key": key, "source": source.config(), "inputs": input_fingerprints(source),
         "config": {"max_episodes": cfg.max_episodes, "writer": asdict(cfg.writer),
                    "max_reject_fraction": cfg.max_reject_fraction, "strict": cfg.strict},
         "num_shards": len(records),

@@ -2,7 +2,8 @@
 
 Sections: ``[ingest]`` (``source`` plus the source's options, ``[ingest.shards]`` sizes,
 ``max_reject_fraction``, ``strict``), ``[chunk]`` (HPAC), ``[ids]`` and ``[vln]`` (samples;
-leave a section out to skip that stage) and ``[engine]`` (``workers``). Relative input paths are
+leave a section out to skip that stage) and ``[engine]`` (``kind`` = ``local`` or ``ray``,
+``workers``, ``address`` of a Ray cluster; every stage runs on it). Relative input paths are
 relative to the pipeline file.
 """
 
@@ -13,6 +14,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
+from navida_data.engine import EngineConfig
 from navida_data.errors import ConfigError
 from navida_data.grammar import Style
 from navida_data.hpac import HPACConfig
@@ -30,7 +32,11 @@ class Pipeline:
     chunk: HPACConfig
     ids: IDSConfig | None
     vln: VLNConfig | None
-    workers: int
+    engine: EngineConfig = EngineConfig()
+
+    @property
+    def workers(self) -> int:
+        return self.engine.workers
 
 
 def _take(cls: type, section: dict[str, Any], where: str) -> Any:
@@ -70,8 +76,8 @@ def load_pipeline(path: Path) -> Pipeline:
     icfg: dict[str, Any] = {k: ing.pop(k) for k in ("strict", "max_reject_fraction") if k in ing}
     max_episodes = shards.pop("max_episodes", None)
     writer = _take(WriterConfig, shards, f"{path} [ingest.shards]")
-    workers = int(doc.get("engine", {}).get("workers", 0))
-    ingest = IngestConfig(workers=workers, writer=writer, **icfg,
+    engine = _take(EngineConfig, doc.get("engine", {}), f"{path} [engine]")
+    ingest = IngestConfig(workers=engine.workers, writer=writer, **icfg,
                           **({"max_episodes": max_episodes} if max_episodes else {}))
     source = make_source(ing, f"{path} [ingest]", path.parent)
     chunk = _take(HPACConfig, doc["chunk"], f"{path} [chunk]")
@@ -84,4 +90,4 @@ def load_pipeline(path: Path) -> Pipeline:
             sec["style"] = Style(sec["style"])
         return _take(cls, sec, f"{path} [{name}]")
 
-    return Pipeline(source, ingest, chunk, samples("ids", IDSConfig), samples("vln", VLNConfig), workers)
+    return Pipeline(source, ingest, chunk, samples("ids", IDSConfig), samples("vln", VLNConfig), engine)

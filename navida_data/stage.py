@@ -2,8 +2,9 @@
 
 Every such stage is a pure function of (input shard, frozen config, seed). The runner skips
 shards whose progress record (written after the shard's files) matches the stage's key, runs the
-rest on the local engine, and records the stage in the manifest once every shard is done. When a
-stage re-runs with another config, its old outputs and everything downstream are removed first.
+rest as one job per shard on the chosen engine (local pool or Ray), and records the stage in the
+manifest once every shard is done. When a stage re-runs with another config, its old outputs and
+everything downstream are removed first.
 """
 
 from __future__ import annotations
@@ -12,12 +13,13 @@ import hashlib
 import json
 import shutil
 from collections.abc import Callable
+from contextlib import closing
 from dataclasses import asdict, dataclass, is_dataclass
 from pathlib import Path
 from typing import Any
 
 from navida_data import layout
-from navida_data.engine import default_workers, ordered_map, tracked
+from navida_data.engine import Engine, EngineConfig, make_engine, tracked
 from navida_data.manifest import load_manifest, require_stage, save_manifest, shard_ids
 from navida_data.shards import FileRecord, remove_shard_files, remove_stale_tmp, write_json_atomic
 
@@ -72,7 +74,11 @@ def clear_stage(root: Path, stage: str) -> None:
         shutil.rmtree(root / layout.PROGRESS_DIR / s, ignore_errors=True)
 
 
-def run_stage(root: Path, stage: str, params: Any, fn: ShardFn, workers: int = 0,
+EngineLike = Engine | EngineConfig | int | None
+"""An engine, its config, or a number of local workers (0 or None: one per core)."""
+
+
+def run_stage(root: Path, stage: str, params: Any, fn: ShardFn, engine: EngineLike = None,
               desc: str | None = None) -> dict[str, Any]:
     """Run ``fn`` over every shard of the dataset at ``root``; returns the stage's manifest entry."""
     m = load_manifest(root)
@@ -96,9 +102,9 @@ def run_stage(root: Path, stage: str, params: Any, fn: ShardFn, workers: int = 0
             todo.append(_Job(root, stage, k, key, params, fn))
         else:
             records[k] = rec
-    n = workers if workers > 0 else default_workers()
-    for rec in tracked(ordered_map(_run_job, todo, min(n, max(len(todo), 1))), desc or stage, len(todo)):
-        records[rec["shard"]] = rec
+    with closing(tracked(make_engine(engine).map(_run_job, todo), desc or stage, len(todo))) as results:
+        for rec in results:
+            records[rec["shard"]] = rec
     ordered = [records[k] for k in shards]
     counts: dict[str, int] = {}
     for rec in ordered:

@@ -7,6 +7,7 @@ import json
 import os
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -36,10 +37,11 @@ SHARED = _shared()
 R2R_VAL_SEEN = SHARED / "data" / "r2r-ce" / "val_seen"
 
 
-def build_synthetic(root: Path, episodes: int = 6, seed: int = 0, shard_episodes: int = 3, workers: int = 1,
+def build_synthetic(root: Path, episodes: int = 6, seed: int = 0, shard_episodes: int = 3, workers: Any = 1,
                     embed: bool = False) -> Path:
+    """``workers``: a number of local workers, or an engine."""
     run_ingest(SyntheticSource(SyntheticConfig(episodes=episodes, seed=seed, episodes_per_scene=3)), root,
-               IngestConfig(workers=workers, max_episodes=shard_episodes))
+               IngestConfig(max_episodes=shard_episodes), engine=workers)
     run_chunk(root, HPACConfig(seed=seed), workers)
     run_build_ids(root, IDSConfig(embed_images=embed), workers)
     run_build_vln(root, VLNConfig(embed_images=embed), workers)

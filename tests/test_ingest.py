@@ -58,7 +58,7 @@ def test_interrupted_ingest_resumes_to_the_same_bytes(tmp_path):
     with pytest.raises(KeyboardInterrupt):
         run_ingest(Interrupted(CFG, at=5), b, IngestConfig(workers=1, max_episodes=3))
     assert not (b / layout.MANIFEST).exists()
-    assert len(list((b / layout.PROGRESS_DIR / "ingest").glob("*.json"))) == 1
+    assert len(list((b / layout.PROGRESS_DIR / "ingest").glob("shard-*.json"))) == 1
     assert not list(b.rglob("*.tmp-*"))
     res = run_ingest(SyntheticSource(CFG), b, IngestConfig(workers=1, max_episodes=3))
     assert res.resumed_shards == 1

@@ -7,9 +7,19 @@ from typing import Annotated
 
 import typer
 
-from navida_data.cli.options import MaxEpisodes, MaxRejectFraction, OutDir, Overwrite, Seed, Strict, Workers
+from navida_data.cli.options import (
+    EngineName,
+    MaxEpisodes,
+    MaxRejectFraction,
+    OutDir,
+    Overwrite,
+    Seed,
+    Strict,
+    Workers,
+)
 from navida_data.cli.render import console, kv_table
-from navida_data.ingest import IngestConfig, IngestResult, run_ingest
+from navida_data.engine import Engine, EngineConfig
+from navida_data.ingest import DEFAULT_SHARD_EPISODES, IngestConfig, IngestResult, run_ingest
 from navida_data.sources.base import DEFAULT_MAX_PIXELS, Source
 from navida_data.sources.frames import FrameCheck
 
@@ -17,13 +27,14 @@ app = typer.Typer(help="Turn trajectories into a dataset directory (trajectories
                   no_args_is_help=True)
 
 
-def run_and_report(source: Source, out: Path, cfg: IngestConfig, overwrite: bool) -> IngestResult | None:
+def run_and_report(source: Source, out: Path, cfg: IngestConfig, overwrite: bool,
+                   engine: Engine | EngineConfig | None = None) -> IngestResult | None:
     """Run the ingest and print its summary tables, also when too many episodes were rejected."""
     from navida_data.errors import TooManyRejects
     from navida_data.manifest import load_manifest
 
     try:
-        res = run_ingest(source, out, cfg, overwrite)
+        res = run_ingest(source, out, cfg, overwrite, engine)
     except TooManyRejects:
         _print(load_manifest(out)["stages"]["ingest"], out)
         raise
@@ -53,8 +64,8 @@ def synthetic(
     seed: Seed = 0,
     episodes_per_scene: Annotated[int, typer.Option(help="Episodes per procedural floor plan.")] = 10,
     instructions: Annotated[int, typer.Option(help="Instructions per episode.")] = 1,
-    shard_episodes: MaxEpisodes = 10_000,
-    workers: Workers = 0,
+    shard_episodes: MaxEpisodes = DEFAULT_SHARD_EPISODES,
+    workers: Workers = 0, engine: EngineName = "local",
     overwrite: Overwrite = False,
 ) -> None:
     """Render episodes in the embedded synthetic world (procedural floor plans, raycast RGB)."""
@@ -62,7 +73,7 @@ def synthetic(
 
     src = SyntheticSource(SyntheticConfig(episodes=episodes, seed=seed, episodes_per_scene=episodes_per_scene,
                                           instructions_per_episode=instructions))
-    run_and_report(src, out, IngestConfig(workers=workers, max_episodes=shard_episodes), overwrite)
+    run_and_report(src, out, IngestConfig(max_episodes=shard_episodes), overwrite, EngineConfig(engine, workers))
 
 
 MaxPixels = Annotated[int, typer.Option("--max-pixels", help="Refuse images whose header declares more pixels.")]
@@ -70,9 +81,8 @@ VerifyImages = Annotated[bool, typer.Option("--verify-images/--no-verify-images"
                                             help="Fully decode every image to catch truncated files.")]
 
 
-def _ingest_cfg(workers: int, shard_episodes: int, strict: bool, max_reject_fraction: float) -> IngestConfig:
-    return IngestConfig(workers=workers, max_episodes=shard_episodes, strict=strict,
-                        max_reject_fraction=max_reject_fraction)
+def _ingest_cfg(shard_episodes: int, strict: bool, max_reject_fraction: float) -> IngestConfig:
+    return IngestConfig(max_episodes=shard_episodes, strict=strict, max_reject_fraction=max_reject_fraction)
 
 
 @app.command("navida", epilog="Example: navida-data ingest navida --annotations r2r.jsonl --images images/r2r "
@@ -84,13 +94,15 @@ def navida(
     dataset_name: Annotated[str, typer.Option(help="Name recorded as the source (navida/<name>).")] = "r2r",
     max_pixels: MaxPixels = DEFAULT_MAX_PIXELS, verify_images: VerifyImages = True,
     strict: Strict = False, max_reject_fraction: MaxRejectFraction = 0.01,
-    shard_episodes: MaxEpisodes = 10_000, workers: Workers = 0, overwrite: Overwrite = False,
+    shard_episodes: MaxEpisodes = DEFAULT_SHARD_EPISODES, workers: Workers = 0, engine: EngineName = "local",
+    overwrite: Overwrite = False,
 ) -> None:
     """Ingest NaVIDA's release layout (JSONL annotations + per-video frame folders)."""
     from navida_data.sources.navida import NavidaConfig, NavidaSource
 
     src = NavidaSource(NavidaConfig(annotations, images, dataset_name, FrameCheck(max_pixels, verify_images)))
-    run_and_report(src, out, _ingest_cfg(workers, shard_episodes, strict, max_reject_fraction), overwrite)
+    run_and_report(src, out, _ingest_cfg(shard_episodes, strict, max_reject_fraction), overwrite,
+                   EngineConfig(engine, workers))
 
 
 @app.command("streamvln", epilog="Example: navida-data ingest streamvln --annotations annotations.json "
@@ -101,13 +113,15 @@ def streamvln(
     out: OutDir,
     max_pixels: MaxPixels = DEFAULT_MAX_PIXELS, verify_images: VerifyImages = True,
     strict: Strict = False, max_reject_fraction: MaxRejectFraction = 0.01,
-    shard_episodes: MaxEpisodes = 10_000, workers: Workers = 0, overwrite: Overwrite = False,
+    shard_episodes: MaxEpisodes = DEFAULT_SHARD_EPISODES, workers: Workers = 0, engine: EngineName = "local",
+    overwrite: Overwrite = False,
 ) -> None:
     """Ingest StreamVLN's layout (the -1 placeholder, STOP appended, one sample per instruction)."""
     from navida_data.sources.streamvln import StreamVLNConfig, StreamVLNSource
 
     src = StreamVLNSource(StreamVLNConfig(annotations, root, FrameCheck(max_pixels, verify_images)))
-    run_and_report(src, out, _ingest_cfg(workers, shard_episodes, strict, max_reject_fraction), overwrite)
+    run_and_report(src, out, _ingest_cfg(shard_episodes, strict, max_reject_fraction), overwrite,
+                   EngineConfig(engine, workers))
 
 
 @app.command("vlnce", epilog="Example: navida-data ingest vlnce --episodes val_seen.json.gz "
@@ -122,11 +136,13 @@ def vlnce(
     turn_deg: Annotated[float, typer.Option(help="Degrees per TURN action in the gt.")] = 15.0,
     max_pixels: MaxPixels = DEFAULT_MAX_PIXELS, verify_images: VerifyImages = True,
     strict: Strict = False, max_reject_fraction: MaxRejectFraction = 0.01,
-    shard_episodes: MaxEpisodes = 10_000, workers: Workers = 0, overwrite: Overwrite = False,
+    shard_episodes: MaxEpisodes = DEFAULT_SHARD_EPISODES, workers: Workers = 0, engine: EngineName = "local",
+    overwrite: Overwrite = False,
 ) -> None:
     """Ingest VLN-CE episodes and ground truth; poses from the start pose rolled out through the actions."""
     from navida_data.sources.vlnce import VLNCEConfig, VLNCESource
 
     langs = tuple(x.strip() for x in languages.split(",") if x.strip())
     src = VLNCESource(VLNCEConfig(episodes, gt, frames, langs, turn_deg, check=FrameCheck(max_pixels, verify_images)))
-    run_and_report(src, out, _ingest_cfg(workers, shard_episodes, strict, max_reject_fraction), overwrite)
+    run_and_report(src, out, _ingest_cfg(shard_episodes, strict, max_reject_fraction), overwrite,
+                   EngineConfig(engine, workers))

@@ -9,7 +9,10 @@ import typer
 
 DatasetDir = Annotated[Path, typer.Argument(help="Dataset directory (made by `ingest`).", show_default=False)]
 OutDir = Annotated[Path, typer.Option("--out", "-o", help="Dataset directory to write.", show_default=False)]
-Workers = Annotated[int, typer.Option("--workers", "-j", help="Worker processes (0: one per core).")]
+Workers = Annotated[int, typer.Option("--workers", "-j", help="Parallel jobs (0: one per core, or every CPU "
+                                      "of the Ray cluster).")]
+EngineName = Annotated[str, typer.Option("--engine", help="Where jobs run: local (process pool) or ray "
+                                         "(a local Ray, or the cluster at RAY_ADDRESS).")]
 Seed = Annotated[int, typer.Option("--seed", help="Seed; the same seed gives byte-identical shards.")]
 EmbedImages = Annotated[bool, typer.Option("--embed-images", help="Embed the images (Hugging Face Image) "
                                            "instead of (episode_id, step) references.")]

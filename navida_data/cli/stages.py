@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from navida_data.cli.options import DatasetDir, EmbedImages, OutDir, Overwrite, Seed, Workers
+from navida_data.cli.options import DatasetDir, EmbedImages, EngineName, OutDir, Overwrite, Seed, Workers
 from navida_data.cli.render import console, stage_summary
 from navida_data.grammar import Style
 
@@ -22,49 +22,60 @@ def chunk(
     seed: Seed = 0,
     shared_chunking: Annotated[bool, typer.Option("--shared-chunking",
                                                   help="VLN and IDS use the same chunks.")] = False,
-    workers: Workers = 0,
+    workers: Workers = 0, engine: EngineName = "local",
 ) -> None:
     """HPAC-chunk every episode, independently for VLN and IDS."""
     from navida_data.chunking import run_chunk
+    from navida_data.engine import EngineConfig
     from navida_data.hpac import HPACConfig
 
     entry = run_chunk(dataset, HPACConfig(p=p, n=n, max_units=max_units, seed=seed,
-                                          shared_chunking=shared_chunking), workers)
+                                          shared_chunking=shared_chunking), EngineConfig(engine, workers))
     stage_summary(f"chunk → {dataset}", entry)
 
 
 def build_ids(dataset: DatasetDir, embed_images: EmbedImages = False, style: StyleOpt = Style.navida,
-              workers: Workers = 0) -> None:
+              workers: Workers = 0, engine: EngineName = "local") -> None:
     """Build IDS triplets (current view, goal view, chunk) from the chunks."""
+    from navida_data.engine import EngineConfig
     from navida_data.samples.ids import IDSConfig, run_build_ids
 
-    stage_summary(f"build-ids → {dataset}", run_build_ids(dataset, IDSConfig(embed_images, style), workers))
+    stage_summary(f"build-ids → {dataset}",
+                  run_build_ids(dataset, IDSConfig(embed_images, style), EngineConfig(engine, workers)))
 
 
 def build_vln(dataset: DatasetDir,
               history: Annotated[int, typer.Option("--history", help="History frames per sample at most.")] = 8,
-              embed_images: EmbedImages = False, style: StyleOpt = Style.navida, workers: Workers = 0) -> None:
+              embed_images: EmbedImages = False, style: StyleOpt = Style.navida, workers: Workers = 0,
+              engine: EngineName = "local") -> None:
     """Build chunked VLN samples (instruction, history, current view -> chunk)."""
+    from navida_data.engine import EngineConfig
     from navida_data.samples.vln import VLNConfig, run_build_vln
 
     stage_summary(f"build-vln → {dataset}",
-                  run_build_vln(dataset, VLNConfig(embed_images, style, history), workers))
+                  run_build_vln(dataset, VLNConfig(embed_images, style, history), EngineConfig(engine, workers)))
 
 
 def build(pipeline: Annotated[Path, typer.Argument(help="Pipeline config (TOML).", show_default=False)],
-          out: OutDir, overwrite: Overwrite = False, workers: Workers = -1) -> None:
+          out: OutDir, overwrite: Overwrite = False,
+          workers: Annotated[int | None, typer.Option("--workers", "-j", help="Parallel jobs (default: the "
+                                                      "pipeline's [engine] workers).")] = None,
+          engine: Annotated[str | None, typer.Option("--engine", help="local or ray (default: the pipeline's "
+                                                     "[engine] kind).")] = None) -> None:
     """Run every stage of a declarative pipeline config."""
     from dataclasses import replace
 
     from navida_data.chunking import run_chunk
     from navida_data.cli.ingest import run_and_report
+    from navida_data.engine import make_engine
     from navida_data.pipeline import load_pipeline
     from navida_data.samples.ids import run_build_ids
     from navida_data.samples.vln import run_build_vln
 
     pl = load_pipeline(pipeline)
-    w = pl.workers if workers < 0 else workers
-    run_and_report(pl.source, out, replace(pl.ingest, workers=w), overwrite)
+    w = make_engine(replace(pl.engine, workers=pl.engine.workers if workers is None else workers,
+                            kind=pl.engine.kind if engine is None else engine))
+    run_and_report(pl.source, out, pl.ingest, overwrite, w)
     stage_summary(f"chunk → {out}", run_chunk(out, pl.chunk, w))
     if pl.ids is not None:
         stage_summary(f"build-ids → {out}", run_build_ids(out, pl.ids, w))

@@ -15,7 +15,7 @@ from navida_data.samples.common import SampleConfig, frame_lookup, images_of, lo
 from navida_data.samples.prompts import IDS_PROMPT, SYSTEM_PROMPT
 from navida_data.schemas import to_table
 from navida_data.shards import FileRecord, ShardWriter
-from navida_data.stage import run_stage
+from navida_data.stage import EngineLike, run_stage
 
 
 @dataclass(frozen=True)
@@ -65,5 +65,7 @@ def ids_shard(root: Path, shard: int, cfg: IDSConfig) -> tuple[dict[str, list[Fi
     return {"ids": w.records}, {"samples": n, "dropped_stop_chunks": dropped, "trajectories": len(traj)}
 
 
-def run_build_ids(root: Path, cfg: IDSConfig, workers: int = 0) -> dict[str, Any]:
-    return run_stage(root, "ids", cfg, ids_shard, workers, "build-ids")
+def run_build_ids(root: Path, cfg: IDSConfig, engine: EngineLike = None,
+        *, workers: int | None = None) -> dict[str, Any]:
+    """``workers`` is a shorthand for a local engine with that many processes."""
+    return run_stage(root, "ids", cfg, ids_shard, engine if workers is None else workers, "build-ids")

@@ -17,7 +17,7 @@ from navida_data.samples.common import SampleConfig, frame_lookup, images_of, lo
 from navida_data.samples.prompts import SYSTEM_PROMPT, vln_prompt
 from navida_data.schemas import to_table
 from navida_data.shards import FileRecord, ShardWriter
-from navida_data.stage import run_stage
+from navida_data.stage import EngineLike, run_stage
 
 
 @dataclass(frozen=True)
@@ -79,5 +79,7 @@ def vln_shard(root: Path, shard: int, cfg: VLNConfig) -> tuple[dict[str, list[Fi
     return {"vln": w.records}, {"samples": n, "episodes_without_instructions": no_instruction}
 
 
-def run_build_vln(root: Path, cfg: VLNConfig, workers: int = 0) -> dict[str, Any]:
-    return run_stage(root, "vln", cfg, vln_shard, workers, "build-vln")
+def run_build_vln(root: Path, cfg: VLNConfig, engine: EngineLike = None,
+        *, workers: int | None = None) -> dict[str, Any]:
+    """``workers`` is a shorthand for a local engine with that many processes."""
+    return run_stage(root, "vln", cfg, vln_shard, engine if workers is None else workers, "build-vln")

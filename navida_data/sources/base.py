@@ -13,6 +13,7 @@ instructions, so frames are stored once and IDS triplets are made once per traje
 from __future__ import annotations
 
 import hashlib
+import os
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -179,6 +180,40 @@ def group_tasks(items: Iterator[tuple[str, str, Any, Any] | InputError]) -> list
     return out
 
 
+@dataclass(frozen=True)
+class TaskSize:
+    """What planning knows of a task before loading it: input episodes it may keep (0 for a reject
+    known at planning), and its frame files and their bytes on disk (None: not known)."""
+
+    episodes: int = 1
+    frames: int | None = None
+    bytes: int | None = None
+
+
+def list_dir_stats(d: Path) -> list[tuple[str, int, int]]:
+    """(name, size, mtime_ns) of the entries of ``d``, sorted by name; nothing is opened, links are
+    not followed (size -1 for what is not a regular file). Empty if ``d`` cannot be listed."""
+    out = []
+    try:
+        with os.scandir(d) as it:
+            for e in it:
+                try:
+                    st = e.stat(follow_symlinks=False)
+                    size = st.st_size if e.is_file(follow_symlinks=False) else -1
+                    out.append((e.name, size, st.st_mtime_ns))
+                except OSError:
+                    out.append((e.name, -1, 0))
+    except (OSError, ValueError):
+        return []
+    out.sort()
+    return out
+
+
+def single_threaded_cv2() -> None:
+    """Image work runs one job per core: keep OpenCV from starting its own threads in each."""
+    cv2.setNumThreads(1)
+
+
 class PlannedSource:
     """Base of the file-based sources: a planning pass over the annotations (in the main process)
     groups input episodes into tasks; ``load_group`` (on a worker) reads one group's frames.
@@ -215,7 +250,42 @@ class PlannedSource:
             return Loaded(None, [task.error], 1)
         return self.load_group(task)
 
+    def frame_dirs(self, task: Group) -> list[Path]:
+        """The directories a task's frames may be read from (none for a source without frames)."""
+        return []
+
+    def _listings(self) -> list[list[tuple[str, list[tuple[str, int, int]]]]]:
+        """Per task, each frame directory and its listing; made once (in the planning process)."""
+        if getattr(self, "_listed", None) is None:
+            self._listed = [[] if isinstance(t, Reject) else [(str(d), list_dir_stats(d)) for d in self.frame_dirs(t)]
+                            for t in self.tasks()]
+        return self._listed
+
+    def task_sizes(self) -> list[TaskSize]:
+        """Per task, in task order: episodes, and frame files and bytes from the frame directories'
+        listings (no file is read)."""
+        out = []
+        for t, listing in zip(self.tasks(), self._listings()):
+            if isinstance(t, Reject):
+                out.append(TaskSize(0, 0, 0))
+                continue
+            files = [f for f in next((fs for _, fs in listing if fs), []) if f[1] >= 0]
+            out.append(TaskSize(1, len(files), sum(f[1] for f in files)))
+        return out
+
+    def frame_fingerprints(self) -> dict[str, str]:
+        """A fingerprint of every frame directory the tasks read: file names, sizes and mtimes (not
+        contents), so frames that changed on disk are noticed without reading them."""
+        h = hashlib.sha256()
+        dirs = 0
+        for listing in self._listings():
+            for d, files in listing:
+                dirs += 1
+                h.update(f"{d}\0{files!r}\n".encode())
+        return {"frames": f"dirs:{dirs}:sha256:{h.hexdigest()}"} if dirs else {}
+
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
         state["_tasks"] = None
+        state["_listed"] = None
         return state

@@ -81,6 +81,9 @@ class NavidaSource(PlannedSource):
             yield eid, str(rec["video_id"]), sig, Line(file, no, eid, str(rec["video_id"]), rec["instruction"],
                                                        rec["actions"])
 
+    def frame_dirs(self, task: Group) -> list[Path]:
+        return [self.cfg.images / task.entries[0].video_id]
+
     def load_group(self, task: Group) -> Loaded:
         lines: list[Line] = list(task.entries)
         first = lines[0]

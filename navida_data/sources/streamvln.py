@@ -101,6 +101,9 @@ class StreamVLNSource(PlannedSource):
             sig = tuple(rec["actions"]) if isinstance(rec["actions"], list) else repr(rec["actions"])
             yield e.episode_id, str(rec["video"]), sig, e
 
+    def frame_dirs(self, task: Group) -> list[Path]:
+        return [self.cfg.root / str(task.entries[0].record["video"]) / "rgb"]
+
     def load_group(self, task: Group) -> Loaded:
         entries: list[Entry] = list(task.entries)
         first = entries[0]

@@ -184,6 +184,11 @@ class VLNCESource(PlannedSource):
         frames = read_frames([p for _, p, _ in found], root, first.file, first.episode_id, self.cfg.check)
         return fit_frames(frames, len(actions), first.file, first.episode_id, str(d))
 
+    def frame_dirs(self, task: Group) -> list[Path]:
+        if self.cfg.frames is None:
+            return []
+        return [self.cfg.frames / ep.episode_id for ep in task.entries]
+
     def load_group(self, task: Group) -> Loaded:
         eps: list[VLNCEEpisode] = list(task.entries)
         units = Units(self.cfg.forward_m, self.cfg.turn_deg)

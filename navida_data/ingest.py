@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from navida_data import layout
+from navida_data.dataset_dir import writing
 from navida_data.engine import Engine, EngineConfig, default_workers, make_engine, tracked
 from navida_data.errors import ConfigError, DatasetError, InputError, NavidaError, TooManyRejects
 from navida_data.manifest import load_manifest, save_manifest
@@ -30,6 +31,7 @@ from navida_data.schemas import to_table
 from navida_data.shards import (
     ShardWriter,
     WriterConfig,
+    file_matches,
     remove_shard_files,
     remove_stale_tmp,
     write_bytes_atomic,
@@ -143,9 +145,9 @@ def changes(before: dict[str, Any], after: dict[str, Any]) -> list[str]:
         if a.get(k) != b.get(k):
             if k.startswith("inputs."):
                 what = "frame files (names, sizes or mtimes)" if k == "inputs.frames" else "contents"
-                out.append(f"{k[len('inputs.'):]}: {what} changed")
+                out.append(f"{k[len('inputs.'):]} changed ({what})")
             else:
-                out.append(f"{k}: {a.get(k)!r} -> {b.get(k)!r}")
+                out.append(f"{k} {a.get(k)!r} -> {b.get(k)!r}")
     return out or ["the ingest key changed"]
 
 
@@ -241,12 +243,7 @@ def _ingest_shard(job: _ShardJob) -> dict[str, Any]:
 def _valid_record(root: Path, rec: dict[str, Any], key: str) -> bool:
     if rec.get("key") != key:
         return False
-    for files in rec["files"].values():
-        for f in files:
-            p = root / f["path"]
-            if not p.exists() or p.stat().st_size != f["bytes"]:
-                return False
-    return True
+    return all(file_matches(root, f) for files in rec["files"].values() for f in files)
 
 
 def _kept_record(root: Path, key: str, shard: int, span: range) -> dict[str, Any] | None:
@@ -260,13 +257,6 @@ def _kept_record(root: Path, key: str, shard: int, span: range) -> dict[str, Any
     return rec
 
 
-def prepare_out(root: Path, overwrite: bool) -> None:
-    """Refuse to mix datasets: ``root`` must be new, resumable, or explicitly overwritten."""
-    if overwrite and root.exists():
-        shutil.rmtree(root)
-    root.mkdir(parents=True, exist_ok=True)
-
-
 def _check_same_input(root: Path, m: dict[str, Any], identity: dict[str, Any], key: str) -> None:
     """Refuse a dataset, finished or partial, made from another input, frame files or config."""
     plan_path = root / layout.PROGRESS_DIR / "ingest" / PLAN_FILE
@@ -275,9 +265,10 @@ def _check_same_input(root: Path, m: dict[str, Any], identity: dict[str, Any], k
         conf = old.get("config", {})
         before = {"source": old.get("source", {}), "inputs": old.get("inputs", {}),
                   "writer": conf.get("writer"), "max_episodes": conf.get("max_episodes")}
-        raise DatasetError(f"{root} already holds a dataset ingested from another input or config "
-                           f"({'; '.join(changes(before, identity))}); pass --overwrite to replace it, "
-                           f"or choose another --out")
+        stages = [s for s in layout.STAGES if s in m["stages"]]
+        raise DatasetError(f"{root} holds a dataset ingested from another input or config "
+                           f"({'; '.join(changes(before, identity))}); replacing it removes its stages "
+                           f"{', '.join(stages)}: pass --overwrite to do that, or choose another --out")
     if plan_path.exists():
         try:
             plan = json.loads(plan_path.read_text())
@@ -293,8 +284,17 @@ def _check_same_input(root: Path, m: dict[str, Any], identity: dict[str, Any], k
 def run_ingest(source: Source, root: Path, cfg: IngestConfig, overwrite: bool = False,
                engine: Engine | EngineConfig | int | None = None) -> IngestResult:
     """Ingest ``source`` into ``root`` on ``engine`` (default: local, ``cfg.workers``); resumes an
-    interrupted ingest of the same input and config."""
-    prepare_out(root, overwrite)
+    interrupted ingest of the same input and config.
+
+    ``root`` must be new, empty or a dataset; the whole ingest holds the dataset's writer lock (see
+    :mod:`navida_data.dataset_dir`). ``overwrite`` replaces what the dataset owns.
+    """
+    with writing(root, overwrite):
+        return _ingest_locked(source, root, cfg, engine)
+
+
+def _ingest_locked(source: Source, root: Path, cfg: IngestConfig,
+                   engine: Engine | EngineConfig | int | None) -> IngestResult:
     identity = _identity(source, cfg)
     key = _key_of(identity)
     m = load_manifest(root, required=False)
@@ -358,7 +358,10 @@ def _finish(root: Path, source: Source, cfg: IngestConfig, key: str, records: li
         raise NavidaError(f"ingest counts do not add up: {n_input} != {ingested} + {len(rejects)}")
     frames_expected = bool(result.frames) or "missing_frames" in reasons
     exceeded = n_input > 0 and len(counted) / n_input > cfg.max_reject_fraction
-    m["stages"] = {"ingest": {
+    # stages built on this very ingest (same key) stay; anything else downstream is stale
+    kept = {s: st for s, st in m["stages"].items()
+            if s != "ingest" and st.get("upstream", {}).get("ingest") == key}
+    m["stages"] = {**kept, "ingest": {
         "complete": not exceeded, "key": key, "source": source.config(), "inputs": input_fingerprints(source),
         "config": {"max_episodes": cfg.max_episodes, "writer": asdict(cfg.writer),
                    "max_reject_fraction": cfg.max_reject_fraction, "strict": cfg.strict},
@@ -371,6 +374,8 @@ def _finish(root: Path, source: Source, cfg: IngestConfig, key: str, records: li
         "files": {t: [f for rec in records for f in rec["files"][t]] for t in layout.STAGE_TABLES["ingest"]},
     }}
     for stage in layout.DOWNSTREAM["ingest"]:
+        if stage in kept:
+            continue
         for t in layout.STAGE_TABLES[stage]:
             shutil.rmtree(root / t, ignore_errors=True)
         shutil.rmtree(root / layout.PROGRESS_DIR / stage, ignore_errors=True)

@@ -75,12 +75,14 @@ def test_strict_ingest_on_two_workers_leaves_no_pool_behind(tmp_path):
 def test_strict_cli_on_two_workers_prints_one_line(tmp_path):
     src = navida_input(tmp_path / "in")
     r = subprocess.run([sys.executable, "-m", "navida_data", "ingest", "navida", "--annotations",
-                        str(src.cfg.annotations), "--images", str(src.cfg.images), "--out", str(tmp_path / "out"), "--strict", "--workers", "2",
-                        "--shard-episodes", "2"], capture_output=True, text=True, timeout=120,
+                        str(src.cfg.annotations), "--images", str(src.cfg.images), "--out", str(tmp_path / "out"),
+                        "--strict", "--workers", "2", "--shard-episodes", "2"],
+                       capture_output=True, text=True, timeout=120,
                        env={**os.environ, "NAVIDA_NO_PROGRESS": "1"})
     assert r.returncode == 1
     assert "Traceback" not in r.stderr and "RuntimeError" not in r.stderr, r.stderr
-    assert r.stderr.strip().splitlines() == [l for l in r.stderr.strip().splitlines() if l.startswith("navida-data:")]
+    lines = r.stderr.strip().splitlines()
+    assert lines == [x for x in lines if x.startswith("navida-data:")]
     assert "episode e5" in r.stderr
 
 

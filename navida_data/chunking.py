@@ -15,7 +15,7 @@ from typing import Any, NamedTuple
 from navida_data.hpac import TASKS, Chunk, HPACConfig, IdsPer, chunk_episode, record_key
 from navida_data.schemas import to_table
 from navida_data.shards import FileRecord, ShardWriter, read_shard
-from navida_data.stage import run_stage
+from navida_data.stage import EngineLike, run_stage
 
 
 class Record(NamedTuple):
@@ -79,5 +79,7 @@ def chunk_shard(root: Path, shard: int, cfg: HPACConfig) -> tuple[dict[str, list
     return {"chunks": w.records}, counts
 
 
-def run_chunk(root: Path, cfg: HPACConfig, workers: int = 0) -> dict[str, Any]:
-    return run_stage(root, "chunk", cfg, chunk_shard, workers, "chunk")
+def run_chunk(root: Path, cfg: HPACConfig, engine: EngineLike = None,
+        *, workers: int | None = None) -> dict[str, Any]:
+    """``workers`` is a shorthand for a local engine with that many processes."""
+    return run_stage(root, "chunk", cfg, chunk_shard, engine if workers is None else workers, "chunk")

@@ -2,7 +2,8 @@
 
 Sections: ``[ingest]`` (``source`` plus the source's options, ``strict``,
 ``max_reject_fraction``, and the ``[ingest.shards]`` sizes), ``[chunk]`` (HPAC), ``[ids]`` and
-``[vln]`` (samples; leave a section out to skip that stage) and ``[engine]`` (``workers``).
+``[vln]`` (samples; leave a section out to skip that stage) and ``[engine]`` (``kind`` = ``local``
+or ``ray``, ``workers``, ``address`` of a Ray cluster: every stage runs on it).
 Relative input paths are relative to the pipeline file.
 
 The file is checked with pydantic models in strict mode before anything runs: an unknown section
@@ -33,6 +34,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from navida_data.engine import EngineConfig
 from navida_data.errors import ConfigError
 from navida_data.grammar import Style
 from navida_data.hpac import HPACConfig
@@ -50,7 +52,11 @@ class Pipeline:
     chunk: HPACConfig
     ids: IDSConfig | None
     vln: VLNConfig | None
-    workers: int
+    engine: EngineConfig = EngineConfig()
+
+    @property
+    def workers(self) -> int:
+        return self.engine.workers
 
 
 class _PathKind:
@@ -157,7 +163,9 @@ class VLNSection(Section):
 
 
 class EngineSection(Section):
+    kind: Literal["local", "ray"] | None = None
     workers: NonNegInt | None = None
+    address: Annotated[str, Field(min_length=1)] | None = None
 
 
 SECTIONS: dict[str, type[Section] | None] = {
@@ -301,8 +309,8 @@ def load_pipeline(path: Path) -> Pipeline:
     for name, model in SECTIONS.items():
         if model is not None and name in doc:
             secs[name] = _validate(model, doc[name], path, name)
-    engine = secs.get("engine")
-    workers = (engine.given().get("workers", 0) if engine is not None else 0)
+    engine = _build(EngineConfig, secs.get("engine"), path, "engine")
+    workers = engine.workers
     shards = ing.shards.given() if ing.shards is not None else {}
     max_episodes = shards.pop("max_episodes", None)
     writer = _build(WriterConfig, None, path, "ingest.shards", **shards)
@@ -315,4 +323,4 @@ def load_pipeline(path: Path) -> Pipeline:
     chunk = _build(HPACConfig, secs.get("chunk"), path, "chunk")
     ids = _build(IDSConfig, secs["ids"], path, "ids") if "ids" in secs else None
     vln = _build(VLNConfig, secs["vln"], path, "vln") if "vln" in secs else None
-    return Pipeline(source, ingest, chunk, ids, vln, workers)
+    return Pipeline(source, ingest, chunk, ids, vln, engine)

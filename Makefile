@@ -35,4 +35,4 @@ smoke: $(STAMP)
 	bash ../shared/checks/smoke.sh
 
 clean:
-	rm -rf shards stats.png .pytest_cache .hypothesis
+	rm -rf shards stats.png report .pytest_cache .hypothesis

@@ -8,7 +8,7 @@ import sys
 import typer
 
 from navida_data import __version__
-from navida_data.cli import ingest, report, stages
+from navida_data.cli import ingest, report, site, stages
 
 app = typer.Typer(name="navida-data", help="Build NaVIDA's HPAC-chunked IDS and VLN training data.",
                   no_args_is_help=True, pretty_exceptions_enable=False, add_completion=False)
@@ -21,6 +21,7 @@ app.command("stats", epilog="Example: navida-data stats shards --plot stats.png"
 app.command("validate", epilog="Example: navida-data validate shards")(report.validate)
 app.command("inspect", epilog="Example: navida-data inspect shards --sample synth-s0-000000:ids:000 "
             "--out sample.png")(report.inspect)
+app.command("report", epilog="Example: navida-data report shards --out report")(site.report)
 app.command("schemas", epilog="Example: navida-data schemas --out schemas")(report.schemas)
 
 

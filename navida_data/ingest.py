@@ -144,7 +144,7 @@ def changes(before: dict[str, Any], after: dict[str, Any]) -> list[str]:
     for k in sorted(set(a) | set(b)):
         if a.get(k) != b.get(k):
             if k.startswith("inputs."):
-                what = "frame files (names, sizes or mtimes)" if k == "inputs.frames" else "contents"
+                what = "frame files: names, sizes or mtimes" if k == "inputs.frames" else "contents"
                 out.append(f"{k[len('inputs.'):]} changed ({what})")
             else:
                 out.append(f"{k} {a.get(k)!r} -> {b.get(k)!r}")

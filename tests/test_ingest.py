@@ -1,4 +1,5 @@
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -108,3 +109,158 @@ def test_refuses_to_mix_datasets(tmp_path):
         run_ingest(SyntheticSource(SyntheticConfig(episodes=2, seed=2)), d, IngestConfig(workers=1))
     run_ingest(SyntheticSource(SyntheticConfig(episodes=2, seed=2)), d, IngestConfig(workers=1), overwrite=True)
     assert load_manifest(d)["stages"]["ingest"]["source"]["seed"] == 2
+
+
+# --- per-shard ingest: planning, duplicates across shards, fingerprints --------------------------
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from navida_data.ingest import changes, plan_shards  # noqa: E402
+from navida_data.sources.base import TaskSize  # noqa: E402
+from tests.fixtures import navida_line, write_navida  # noqa: E402
+
+
+def test_plan_shards_closes_by_episodes_and_by_bytes():
+    sizes = [TaskSize(1, 60, 4000 * 60)] * 2000
+    plan = plan_shards(sizes, 1000, 500 * 2**20, 1_000_000)
+    assert [(r.start, r.stop) for r in plan] == [(0, 1000), (1000, 2000)]  # 4 KB frames: the count cap bites
+    big = [TaskSize(1, 10, 300)] * 7
+    assert [(r.start, r.stop) for r in plan_shards(big, 1000, 1000)] == [(0, 4), (4, 7)]  # the byte cap bites
+    assert [(r.start, r.stop) for r in plan_shards(big, 1000, None, 25)] == [(0, 3), (3, 6), (6, 7)]  # frames
+    # rejects known at planning never open a shard of their own; no tasks: one empty shard
+    mixed = [TaskSize(1), TaskSize(0, 0, 0), TaskSize(1), TaskSize(0, 0, 0)]
+    assert [(r.start, r.stop) for r in plan_shards(mixed, 1)] == [(0, 2), (2, 4)]
+    assert plan_shards([], 5) == [range(0, 0)]
+    unknown = [TaskSize(1, None, None)] * 5  # the synthetic source: by count only
+    assert [(r.start, r.stop) for r in plan_shards(unknown, 2, 1, 1)] == [(0, 2), (2, 4), (4, 5)]
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 1), st.none() | st.integers(0, 50), st.none() | st.integers(0, 5000)),
+                max_size=60),
+       st.integers(1, 8), st.none() | st.integers(1, 9000), st.none() | st.integers(1, 90))
+def test_plan_shards_properties(raw, max_episodes, max_bytes, max_frames):
+    sizes = [TaskSize(e, f, b) if e else TaskSize(0, 0, 0) for e, f, b in raw]  # a known reject has no frames
+    plan = plan_shards(sizes, max_episodes, max_bytes, max_frames)
+    assert plan[0].start == 0 and plan[-1].stop == len(sizes)
+    assert all(a.stop == b.start for a, b in zip(plan, plan[1:]))
+    def full(part):
+        return (sum(s.episodes for s in part) >= max_episodes
+                or (max_bytes is not None and sum(s.bytes or 0 for s in part) >= max_bytes)
+                or (max_frames is not None and sum(s.frames or 0 for s in part) >= max_frames))
+
+    for r in plan[:-1]:
+        part = sizes[r.start:r.stop]
+        assert sum(s.episodes for s in part) >= 1 and sizes[r.stop].episodes == 1  # closed before an episode
+        assert full(part)  # a shard closes only when a cap is reached ...
+        last = max(i for i, s in enumerate(part) if s.episodes)
+        assert not full(part[:last]) or not any(s.episodes for s in part[:last])  # ... and not earlier
+    assert plan_shards(sizes, max_episodes, max_bytes, max_frames) == plan  # pure
+
+
+class Rows:
+    """A frameless source whose task i yields trajectory id ``ids[i]``: repeated ids across shards."""
+
+    name = "rows"
+
+    def __init__(self, ids):
+        self.ids = ids
+
+    def config(self):
+        return {"source": self.name, "ids": self.ids}
+
+    def fingerprints(self):
+        return {}
+
+    def iter_tasks(self):
+        return iter(range(len(self.ids)))
+
+    def count(self):
+        return len(self.ids)
+
+    def load(self, i):
+        eid = self.ids[i]
+        return Episode({"episode_id": eid, "source": "rows", "split": "train", "scene_id": "", "trajectory_id": eid,
+                        "source_episode_ids": [f"in{i}"], "instructions": [], "actions": [1, 0], "poses": None,
+                        "timestamps_ns": None, "forward_m": 0.25, "turn_deg": 15.0, "num_frames": 0, "info": None},
+                       origin="rows.jsonl")
+
+
+def test_duplicates_across_shards_are_rejected_as_in_one_pass(tmp_path):
+    ids = ["a", "b", "c", "a", "d", "b", "b", "e"]
+    one = run_ingest(Rows(ids), tmp_path / "one", IngestConfig(max_episodes=100, max_reject_fraction=1.0), engine=1)
+    many = run_ingest(Rows(ids), tmp_path / "many", IngestConfig(max_episodes=2, max_reject_fraction=1.0), engine=2)
+    assert many.num_shards == 4 and one.num_shards == 1
+    assert [r["input_index"] for r in many.rejects] == [3, 5, 6]
+    assert many.rejects == one.rejects and many.ingested == one.ingested == 5
+    assert (tmp_path / "one" / "rejects.jsonl").read_bytes() == (tmp_path / "many" / "rejects.jsonl").read_bytes()
+    # a resume of the finished dataset keeps every shard (the excludes are recorded)
+    again = run_ingest(Rows(ids), tmp_path / "many", IngestConfig(max_episodes=2, max_reject_fraction=1.0), engine=1)
+    assert again.resumed_shards == 4 and again.rejects == many.rejects
+
+
+def _navida(root: Path, n: int = 6):
+    from navida_data.sources.navida import NavidaConfig, NavidaSource
+
+    lines = [navida_line(f"e{i}", f"v{i}", [1, 2, 0]) for i in range(n)]
+    ann, images = write_navida(root, lines, {f"v{i}": 3 for i in range(n)})
+    return NavidaSource(NavidaConfig(ann, images)), images
+
+
+def test_frame_files_are_fingerprinted_and_a_changed_frame_dir_is_refused(tmp_path):
+    src, images = _navida(tmp_path / "in")
+    d = tmp_path / "d"
+    run_ingest(src, d, IngestConfig(max_episodes=2), engine=1)
+    fp = load_manifest(d)["stages"]["ingest"]["inputs"]["frames"]
+    assert fp.startswith("dirs:6:sha256:")
+    f = images / "v4" / "frame_1.jpg"
+    f.write_bytes(f.read_bytes() + b"\0")  # same names, another size
+    from navida_data.sources.navida import NavidaConfig, NavidaSource
+
+    with pytest.raises(DatasetError, match=r"frames changed \(frame file"):
+        run_ingest(NavidaSource(NavidaConfig(src.cfg.annotations, images)), d, IngestConfig(max_episodes=2), engine=1)
+    os.utime(f, ns=(1, 1))  # mtimes count too
+    assert NavidaSource(NavidaConfig(src.cfg.annotations, images)).frame_fingerprints()["frames"] != fp
+
+
+def test_a_partial_ingest_of_other_input_or_config_is_refused_naming_what_changed(tmp_path):
+    from navida_data.sources.navida import NavidaConfig, NavidaSource
+
+    class Interrupt(NavidaSource):
+        def load(self, task):
+            if task.row_id == "v3":
+                raise KeyboardInterrupt
+            return super().load(task)
+
+    src, images = _navida(tmp_path / "in")
+    d = tmp_path / "d"
+    with pytest.raises(KeyboardInterrupt):
+        run_ingest(Interrupt(src.cfg), d, IngestConfig(max_episodes=2), engine=1)
+    assert (d / "_progress" / "ingest" / "shard-00000.json").exists()
+    with pytest.raises(DatasetError, match=r"partial ingest of another input or config \(max_episodes 2 -> 3\)"):
+        run_ingest(src, d, IngestConfig(max_episodes=3), engine=1)
+    (images / "v5" / "frame_2.jpg").unlink()
+    with pytest.raises(DatasetError, match=r"frames changed .*--overwrite to start over"):
+        run_ingest(NavidaSource(NavidaConfig(src.cfg.annotations, images)), d, IngestConfig(max_episodes=2), engine=1)
+    res = run_ingest(NavidaSource(NavidaConfig(src.cfg.annotations, images)), d, IngestConfig(max_episodes=2,
+                     max_reject_fraction=1.0), engine=1, overwrite=True)
+    assert res.resumed_shards == 0 and res.rejected == 1
+
+
+def test_changes_names_each_changed_field():
+    a = {"source": {"seed": 0, "episodes": 3}, "inputs": {"ann.jsonl": "sha256:1", "frames": "x"}, "max_episodes": 2}
+    b = {"source": {"seed": 1, "episodes": 3}, "inputs": {"ann.jsonl": "sha256:2", "frames": "y"}, "max_episodes": 2}
+    assert changes(a, b) == ["ann.jsonl changed (contents)", "frames changed (frame files: names, sizes or mtimes)",
+                             "source.seed 0 -> 1"]
+
+
+def test_shard_jobs_carry_no_frame_bytes(tmp_path):
+    import pickle
+
+    from navida_data.ingest import _ShardJob
+
+    src, _ = _navida(tmp_path / "in", n=4)
+    tasks = tuple(src.iter_tasks())
+    job = _ShardJob(tmp_path / "d", 0, 0, tasks, src, "k", False, 1 << 20)
+    assert len(pickle.dumps(job)) < 4000

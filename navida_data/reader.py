@@ -225,8 +225,12 @@ class Reader:
                                        batch_rows=batch_rows)
 
     def iter_shard(self, config: str, shard: int, *, images: bool = True, decode: Decode | None = None,
-                   columns: list[str] | None = None, batch_rows: int = 1024) -> Iterator[dict[str, Any]]:
-        """The samples of one shard (see :meth:`iter_samples`)."""
+                   columns: list[str] | None = None, batch_rows: int = 1024, frames: ShardFrames | None = None,
+                   stream: int = 0) -> Iterator[dict[str, Any]]:
+        """The samples of one shard (see :meth:`iter_samples`). Several configs of one shard can
+        be read side by side over one ``frames`` (a :class:`ShardFrames` of that shard, whose
+        ``decode`` then applies), each with its own ``stream`` number: every frame is then read
+        and decoded once for all of them."""
         if not 0 <= shard < self.num_shards:
             raise DatasetError(f"{self.root}: no shard {shard} (the dataset has {self.num_shards})")
         embedded = self.is_embedded(config)
@@ -238,12 +242,17 @@ class Reader:
             cols = list(dict.fromkeys(["sample_id", "frames", *columns, *(["images"] if embedded and images else [])]))
         elif embedded and not images:
             cols = [f.name for f in pq.read_schema(files[0]) if f.name != "images"]
-        frames = ShardFrames(self.root, shard, decode) if images and not embedded else None
+        if not images or embedded:
+            frames = None
+        elif frames is None:
+            frames = ShardFrames(self.root, shard, decode)
+        elif frames.shard != shard or frames.root != self.root:
+            raise ValueError(f"frames of shard {frames.shard} given to read shard {shard}")
         for p in files:
             for batch in iter_batches(p, table_schema_name(p), batch_rows, cols):
                 for row in batch.to_pylist():
                     if frames is not None:
-                        row["images"] = frames.get(row["frames"], row["sample_id"])
+                        row["images"] = frames.get(row["frames"], row["sample_id"], stream)
                     elif images:  # embedded
                         blobs = [im["bytes"] for im in row.pop("images")]
                         row["images"] = blobs if decode is None else [

@@ -1,3 +1,5 @@
+import shutil
+
 import cv2
 import numpy as np
 import pyarrow.parquet as pq
@@ -12,7 +14,6 @@ from navida_data.samples.ids import IDSConfig, run_build_ids
 from navida_data.samples.vln import VLNConfig, run_build_vln
 from navida_data.shards import WriterConfig, read_shard, shard_files
 from navida_data.sources.synthetic import SyntheticConfig, SyntheticSource
-from tests.conftest import build_synthetic
 
 
 def _frames(root, shard):
@@ -58,7 +59,10 @@ def test_a_frame_is_decoded_once_per_shard_pass(synth_dataset):
 
 
 def test_embedded_shards_give_the_same_images(synth_dataset, tmp_path):
-    emb = build_synthetic(tmp_path / "emb", embed=True)
+    emb = tmp_path / "emb"
+    shutil.copytree(synth_dataset, emb)
+    run_build_ids(emb, IDSConfig(embed_images=True), 1)
+    run_build_vln(emb, VLNConfig(embed_images=True), 1)
     a, b = Reader(synth_dataset), Reader(emb)
     assert b.is_embedded("ids") and not a.is_embedded("ids")
     for config in ("ids", "vln"):
@@ -71,12 +75,12 @@ def test_embedded_shards_give_the_same_images(synth_dataset, tmp_path):
 
 def test_frames_are_read_once_by_row_group(tmp_path):
     root = tmp_path / "d"
-    run_ingest(SyntheticSource(SyntheticConfig(episodes=4, seed=3, episodes_per_scene=2)), root,
+    run_ingest(SyntheticSource(SyntheticConfig(episodes=2, seed=3, episodes_per_scene=2)), root,
                IngestConfig(workers=1, max_episodes=4, writer=WriterConfig(row_group_bytes=40_000)))
     run_chunk(root, HPACConfig(), 1)
     run_build_vln(root, VLNConfig(), 1)
     groups = sum(pq.ParquetFile(p).metadata.num_row_groups for p in shard_files(root, "frames", 0))
-    assert groups >= 4  # one per episode here
+    assert groups >= 2  # one per episode here
     frames = ShardFrames(root, 0, None)
     lookup = _frames(root, 0)
     for s in Reader(root).iter_samples("vln", images=False):

@@ -22,6 +22,8 @@ from rich.table import Table
 
 os.environ.setdefault("NAVIDA_NO_PROGRESS", "1")
 
+from bench_loader import append_results, bench_loader  # noqa: E402  (beside this file)
+
 from navida_data.actions import Pose  # noqa: E402
 from navida_data.hpac import HPACConfig, chunk_episode  # noqa: E402
 from navida_data.ingest import IngestConfig, run_ingest  # noqa: E402
@@ -107,6 +109,8 @@ def main() -> None:
         results["synthetic_ingest_2_workers"] = bench_synthetic(tmp, 40, 2)
         results["vlnce_val_seen_ingest"] = bench_vlnce(tmp)
         results["hpac"] = bench_hpac()
+        results["loader"] = bench_loader(tmp)
+        append_results(results["loader"])
         if not args.quick:
             results["default_build"] = bench_build(tmp)
     finally:

@@ -36,10 +36,11 @@ from navida_data.shards import iter_batches, read_table, shard_files, table_sche
 DEFAULT_SIZE = (308, 252)
 """NaVIDA's training resolution, (width, height): its collate resizes every image to it."""
 
-INTERPOLATIONS = {"cubic": cv2.INTER_CUBIC, "linear": cv2.INTER_LINEAR, "area": cv2.INTER_AREA,
+INTERPOLATIONS = {"linear": cv2.INTER_LINEAR, "cubic": cv2.INTER_CUBIC, "area": cv2.INTER_AREA,
                   "nearest": cv2.INTER_NEAREST}
-"""OpenCV resize filters by name. ``cubic`` is the default: the release resizes with Pillow's
-default (bicubic) filter; ``linear`` costs less."""
+"""OpenCV resize filters by name. ``linear`` is the default (the cheapest filter whose loss is far
+below JPEG's own); the release resizes with Pillow's default filter, bicubic, which ``cubic``
+approximates (OpenCV and Pillow filters never match bit for bit)."""
 
 SAMPLE_TASKS = ("ids", "vln")
 FRAME_KEY = tuple[str, int]
@@ -51,7 +52,7 @@ class Decode:
     size; ``interpolation`` one of :data:`INTERPOLATIONS`."""
 
     size: tuple[int, int] | None = DEFAULT_SIZE
-    interpolation: str = "cubic"
+    interpolation: str = "linear"
 
     def __post_init__(self) -> None:
         if self.interpolation not in INTERPOLATIONS:
@@ -67,7 +68,7 @@ def decode_image(data: bytes, decode: Decode = Decode(), where: str = "image") -
         raise DatasetError(f"{where} cannot be decoded")
     if decode.size is not None and (img.shape[1], img.shape[0]) != tuple(decode.size):
         img = cv2.resize(img, tuple(decode.size), interpolation=INTERPOLATIONS[decode.interpolation])
-    return np.ascontiguousarray(img[:, :, ::-1])
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
 class ShardFrames:

@@ -54,12 +54,12 @@ def test_decoded_images_equal_opencv_decode_of_the_stored_bytes(four_shards):
                 if key not in want:
                     bgr = cv2.imdecode(np.frombuffer(lookup[key], np.uint8), cv2.IMREAD_COLOR)
                     if dec.size is not None:
-                        bgr = cv2.resize(bgr, dec.size, interpolation=cv2.INTER_CUBIC)
+                        bgr = cv2.resize(bgr, dec.size, interpolation=cv2.INTER_LINEAR)
                     want[key] = torch.from_numpy(np.ascontiguousarray(bgr[:, :, ::-1])).permute(2, 0, 1)
                 assert img.dtype == torch.uint8 and torch.equal(img, want[key])
             n += 1
         assert n == len(refs)
-    assert s["images"].shape[1:] == (3, 252, 308)
+    assert s["images"][0].shape == (3, 252, 308)
 
 
 def test_seeded_shuffle_and_mixing(four_shards):

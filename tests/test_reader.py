@@ -45,7 +45,7 @@ def test_decoded_image_equals_opencv_decode_of_the_stored_bytes(synth_dataset):
     for b, a, c in zip(raw["images"], full["images"], resized["images"]):
         bgr = cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_COLOR)
         assert np.array_equal(a, bgr[:, :, ::-1])
-        want = cv2.resize(bgr, DEFAULT_SIZE, interpolation=cv2.INTER_CUBIC)[:, :, ::-1]
+        want = cv2.resize(bgr, DEFAULT_SIZE, interpolation=cv2.INTER_LINEAR)[:, :, ::-1]
         assert c.shape == (252, 308, 3) and c.dtype == np.uint8 and np.array_equal(c, want)
 
 

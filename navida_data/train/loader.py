@@ -98,7 +98,8 @@ def worker_shards(num_shards: int, rank: int, world_size: int, worker: int, num_
 class NavidaDataset(IterableDataset):  # type: ignore[type-arg]
     """IDS and VLN samples of a dataset directory as dicts of tensors and strings.
 
-    Each sample: ``images`` a ``uint8`` tensor (N, 3, H, W) of its N images in prompt order,
+    Each sample: ``images`` its N images in prompt order, a list of ``uint8`` tensors (3, H, W)
+    (read-only views: a frame shared by several samples is decoded once and shared),
     ``config`` (``vln`` or ``ids``), and the text columns ``sample_id``, ``episode_id``,
     ``system_prompt``, ``prompt``, ``target_text``. Batch them with :func:`collate`. Call
     :meth:`set_epoch` before each epoch for a new shuffle.
@@ -177,17 +178,19 @@ class NavidaDataset(IterableDataset):  # type: ignore[type-arg]
 
 
 def _to_torch(row: dict[str, Any]) -> dict[str, Any]:
-    imgs = np.stack(row.pop("images"))
     row.pop("frames", None)
-    row["images"] = torch.from_numpy(imgs).permute(0, 3, 1, 2).contiguous()
+    # (3, H, W) views of the (H, W, 3) frames decoded once: no copy until collate
+    row["images"] = [torch.from_numpy(a).permute(2, 0, 1) for a in row.pop("images")]
     return row
 
 
 def collate(batch: list[dict[str, Any]]) -> dict[str, Any]:
-    """A batch: ``images`` all samples' images concatenated (sum N, 3, H, W), ``num_images`` a
+    """A batch: ``images`` all samples' images stacked (sum N, 3, H, W; in channels-last memory
+    format, which torch convolutions take as it is: ``.contiguous()`` makes it NCHW), ``num_images`` a
     long tensor of N per sample, and the string fields as lists (the layout Qwen2.5-VL-style
     processors take: a flat image list and one text per sample)."""
-    out: dict[str, Any] = {"images": torch.cat([b["images"] for b in batch]),
+    hwc = torch.stack([im.permute(1, 2, 0) for b in batch for im in b["images"]])  # one copy
+    out: dict[str, Any] = {"images": hwc.permute(0, 3, 1, 2),
                            "num_images": torch.tensor([len(b["images"]) for b in batch], dtype=torch.long)}
     for k in ("config", *TEXT_COLUMNS):
         out[k] = [b[k] for b in batch]

@@ -39,7 +39,7 @@ from navida_data.shards import (
 )
 from navida_data.sources.base import Episode, Loaded, Source, TaskSize, single_threaded_cv2
 
-NOT_COUNTED_AS_REJECTS = frozenset({"filtered_language"})
+NOT_COUNTED_AS_REJECTS = frozenset({"filtered_language", "filtered_min_actions", "frames_not_released"})
 """Reject kinds that are selections asked for (e.g. --languages), not bad input: they are listed
 in rejects.jsonl so every input episode is accounted for, but not held against
 --max-reject-fraction."""
@@ -91,23 +91,28 @@ def plan_shards(sizes: Sequence[TaskSize], max_episodes: int, max_bytes: int | N
     """Assign tasks (in input order) to shards: consecutive task ranges covering every task.
 
     A shard closes before a task once it holds ``max_episodes`` episodes, or ``max_frames`` frames,
-    or ``max_bytes`` of frame files (the last two only count where a task's size is known). A
-    shard never closes before it holds an episode, so rejects known at planning join the next
-    episode's shard. No tasks give one empty shard.
+    or ``max_bytes`` of frame files (the last two only count where a task's size is known), or when
+    the task is of another split than the shard's episodes (so each shard holds one split and the
+    card can map every split to its own files). A shard never closes before it holds an episode, so
+    rejects known at planning join the next episode's shard. No tasks give one empty shard.
     """
     if max_episodes < 1:
         raise ValueError("max_episodes must be >= 1")
     out: list[range] = []
     start = episodes = frames = nbytes = 0
+    split: str | None = None
     for i, s in enumerate(sizes):
         full = (episodes >= max_episodes or (max_frames is not None and frames >= max_frames)
-                or (max_bytes is not None and nbytes >= max_bytes))
+                or (max_bytes is not None and nbytes >= max_bytes)
+                or (s.split is not None and split is not None and s.split != split))
         if episodes and full and s.episodes:
             out.append(range(start, i))
-            start, episodes, frames, nbytes = i, 0, 0, 0
+            start, episodes, frames, nbytes, split = i, 0, 0, 0, None
         episodes += s.episodes
         frames += s.frames or 0
         nbytes += s.bytes or 0
+        if s.episodes and s.split is not None:
+            split = s.split
     out.append(range(start, len(sizes)))
     return out
 
@@ -356,19 +361,23 @@ def _finish(root: Path, source: Source, cfg: IngestConfig, key: str, records: li
                           sum(r.get("frameless", 0) for r in records))
     if n_input != ingested + len(rejects):  # pragma: no cover - an internal invariant
         raise NavidaError(f"ingest counts do not add up: {n_input} != {ingested} + {len(rejects)}")
-    frames_expected = bool(result.frames) or "missing_frames" in reasons
+    absent = reasons.get("missing_frames", 0) + reasons.get("frames_not_released", 0)
+    frames_expected = bool(result.frames) or absent > 0
     exceeded = n_input > 0 and len(counted) / n_input > cfg.max_reject_fraction
     # stages built on this very ingest (same key) stay; anything else downstream is stale
     kept = {s: st for s, st in m["stages"].items()
             if s != "ingest" and st.get("upstream", {}).get("ingest") == key}
     m["stages"] = {**kept, "ingest": {
         "complete": not exceeded, "key": key, "source": source.config(), "inputs": input_fingerprints(source),
+        **({"incomplete_reason": f"{len(counted)} of {n_input} input episodes were rejected, more than "
+            f"--max-reject-fraction {cfg.max_reject_fraction:g} allows; reasons in {layout.REJECTS}"}
+           if exceeded else {}),
         "config": {"max_episodes": cfg.max_episodes, "writer": asdict(cfg.writer),
                    "max_reject_fraction": cfg.max_reject_fraction, "strict": cfg.strict},
         "num_shards": len(records),
         "counts": {"input_episodes": n_input, "ingested": ingested, "rejected": len(rejects),
                    "trajectories": sum(len(r["episodes"]) for r in records),
-                   "annotated_with_frames": n_input - reasons.get("missing_frames", 0) if frames_expected else 0,
+                   "annotated_with_frames": n_input - absent if frames_expected else 0,
                    "frames": result.frames, "trajectories_without_frames": result.trajectories_without_frames,
                    "rejects_by_kind": dict(sorted(reasons.items()))},
         "files": {t: [f for rec in records for f in rec["files"][t]] for t in layout.STAGE_TABLES["ingest"]},

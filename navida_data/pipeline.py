@@ -125,6 +125,7 @@ class StreamVLNIngest(ImageChecks):
     source: Literal["streamvln"]
     annotations: InputFile
     root: InputDir
+    min_actions: Annotated[int, Field(ge=0)] | None = None
 
 
 class VLNCEIngest(ImageChecks):

@@ -19,6 +19,11 @@ from navida_data.shards import read_shard
 
 PROGRESS_BINS = 10
 LENGTH_BIN = 10
+COUNTED = {
+    "ids": "chunks of the IDS chunkings that make a triplet: stop-only chunks are left out (build-ids drops them)",
+    "vln": "every chunk of every record's VLN chunking (each gives one sample)",
+}
+"""Which chunks the figures of each task count."""
 
 
 def _stop_only(chunk: dict[str, Any]) -> bool:
@@ -30,13 +35,15 @@ def shard_stats(traj: list[dict[str, Any]], chunks: list[dict[str, Any]]) -> dic
     """Counts of one shard. ``traj``: rows with source, split, actions, num_frames; ``chunks``: rows
     of the chunks table."""
     s: dict[str, Any] = {
-        "episodes": Counter(), "frames": Counter(), "actions": Counter(), "length": Counter(),
+        "episodes": Counter(), "input_episodes": Counter(), "stop_only": Counter(), "frames": Counter(),
+        "actions": Counter(), "length": Counter(),
         "atomic": {"vln": Counter(), "ids": Counter()}, "subs": {"vln": Counter(), "ids": Counter()},
         "progress": {t: np.zeros((3, PROGRESS_BINS)).tolist() for t in ("vln", "ids")},
     }
     for r in traj:
         key = f"{r['source']}/{r['split']}"
         s["episodes"][key] += 1
+        s["input_episodes"][key] += len(r.get("source_episode_ids") or [None])
         s["frames"][key] += r["num_frames"]
         s["actions"].update(Action(a).name for a in r["actions"])
         s["length"][len(r["actions"]) // LENGTH_BIN * LENGTH_BIN] += 1
@@ -45,6 +52,7 @@ def shard_stats(traj: list[dict[str, Any]], chunks: list[dict[str, Any]]) -> dic
         prog = np.array(s["progress"][task])
         for c in row["chunks"]:
             if task == "ids" and _stop_only(c):
+                s["stop_only"]["ids"] += 1
                 continue  # not an IDS triplet
             s["atomic"][task][c["num_atomic"]] += 1
             s["subs"][task][len(c["sub_actions"])] += 1
@@ -77,7 +85,8 @@ def collect(root: Path) -> dict[str, Any]:
     total: dict[str, Any] | None = None
     shards = shard_ids(m)
     for k in tracked(shards, "stats", len(shards)):
-        traj = read_shard(root, "trajectories", k, columns=["source", "split", "actions", "num_frames"]).to_pylist()
+        traj = read_shard(root, "trajectories", k,
+                          columns=["source", "split", "source_episode_ids", "actions", "num_frames"]).to_pylist()
         chunks = read_shard(root, "chunks", k).to_pylist()
         s = shard_stats(traj, chunks)
         total = s if total is None else merge(total, s)
@@ -92,7 +101,8 @@ def _hist(c: Counter[Any]) -> dict[str, int]:
 def summarise(s: dict[str, Any], m: dict[str, Any]) -> dict[str, Any]:
     """JSON-ready summary with derived figures."""
     out: dict[str, Any] = {
-        "episodes": _hist(s["episodes"]), "frames": _hist(s["frames"]),
+        "episodes": _hist(s["episodes"]), "input_episodes": _hist(s["input_episodes"]),
+        "frames": _hist(s["frames"]),
         "action_mix": _hist(s["actions"]),
         "episode_length": {f"{k}-{k + LENGTH_BIN - 1}": int(v) for k, v in sorted(s["length"].items())},
         "samples": {t: m["stages"].get(t, {}).get("counts", {}).get("samples") for t in ("ids", "vln")},
@@ -107,6 +117,7 @@ def summarise(s: dict[str, Any], m: dict[str, Any]) -> dict[str, Any]:
         mean = prog[1] / cnt
         std = np.sqrt(np.maximum(prog[2] / cnt - mean ** 2, 0))
         out[task] = {
+            "counted": COUNTED[task],
             "chunks": int(total),
             "atomic_per_chunk": _hist(atomic),
             "sub_actions_per_chunk": _hist(s["subs"][task]),
@@ -115,6 +126,7 @@ def summarise(s: dict[str, Any], m: dict[str, Any]) -> dict[str, Any]:
             "progress_bins": {"count": prog[0].astype(int).tolist(), "mean_atomic": mean.round(4).tolist(),
                               "std_atomic": std.round(4).tolist()},
         }
+    out["ids"]["stop_only_chunks_left_out"] = int(s["stop_only"]["ids"])
     return out
 
 
@@ -131,7 +143,8 @@ def plot(summary: dict[str, Any], path: Path) -> None:
     vs = list(ids["atomic_per_chunk"].values())
     tot = max(sum(vs), 1)
     ax[0, 0].bar(ks, [100 * v / tot for v in vs], color="#4c72b0")
-    ax[0, 0].set(title="(a) Atomic actions per HPAC chunk (IDS data)", xlabel="atomic actions per chunk",
+    ax[0, 0].set(title="(a) Atomic actions per HPAC chunk (IDS triplets; stop-only chunks left out)",
+                 xlabel="atomic actions per chunk",
                  ylabel="% of chunks", xticks=range(1, 10))
     centres = (np.arange(PROGRESS_BINS) + 0.5) / PROGRESS_BINS
     for task, colour in (("ids", "#4c72b0"), ("vln", "#dd8452")):
@@ -151,8 +164,9 @@ def plot(summary: dict[str, Any], path: Path) -> None:
     mix = summary["action_mix"]
     ax[1, 1].bar(list(mix), list(mix.values()), color="#55a868")
     ax[1, 1].set(title="Atomic action mix", ylabel="actions")
-    fig.suptitle(f"navida-data: {sum(summary['episodes'].values())} episodes, "
-                 f"{ids['chunks']} IDS chunks, p={summary['chunking']['p']}, n={summary['chunking']['n']}")
+    fig.suptitle(f"navida-data: {sum(summary['episodes'].values())} trajectories "
+                 f"({sum(summary['input_episodes'].values())} input episodes), {ids['chunks']} IDS chunks, "
+                 f"p={summary['chunking']['p']}, n={summary['chunking']['n']}")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)

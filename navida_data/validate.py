@@ -29,7 +29,7 @@ from navida_data.manifest import load_manifest, require_stage, shard_ids
 from navida_data.samples.vln import history_steps
 from navida_data.schemas import check_schema
 from navida_data.shards import iter_batches, read_table, sha256_file, shard_files, table_schema_name
-from navida_data.sources.base import image_header
+from navida_data.sources.base import PixelLimitExceeded, image_header
 
 MAX_LISTED = 20
 REPLAY_TOLERANCE_M = 0.5
@@ -215,7 +215,10 @@ def _check_frames(frames: Iterable[dict[str, Any]], episodes: dict[str, dict[str
         if f["step"] != have[eid]:
             rep.add("frames", where, eid, f"frame step {f['step']} where {have[eid]} was expected")
         have[eid] += 1
-        head = image_header(f["image"])
+        try:
+            head = image_header(f["image"])
+        except PixelLimitExceeded:
+            head = None
         if head is None or head[1:] != (f["width"], f["height"]):
             rep.add("frames", where, eid, f"frame {f['step']}: image header {head} does not match "
                     f"{f['width']}x{f['height']}")

@@ -158,3 +158,12 @@ def test_engine_table_chooses_the_engine_of_every_stage(tmp_path):
     p.write_text('[ingest]\nsource = "synthetic"\n[chunk]\n[engine]\nkind = "spark"\n')
     with pytest.raises(ConfigError, match=r"\[engine\] kind: expected one of 'local' or 'ray'|\[engine\] kind"):
         load_pipeline(p)
+
+
+def test_registry_makes_every_known_source(tmp_path):
+    from navida_data.sources import registry
+
+    src = registry.make("synthetic", {"episodes": 2, "seed": 1}, "here")
+    assert isinstance(src, SyntheticSource) and src.cfg.episodes == 2
+    with pytest.raises(ConfigError, match="here: unknown source 'lidar'"):
+        registry.make("lidar", {}, "here")

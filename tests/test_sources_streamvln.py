@@ -5,7 +5,7 @@ import pytest
 
 from navida_data import layout
 from navida_data.chunking import run_chunk
-from navida_data.errors import InputError
+from navida_data.errors import DatasetError, InputError, TooManyRejects
 from navida_data.hpac import HPACConfig
 from navida_data.ingest import IngestConfig, run_ingest
 from navida_data.samples.ids import IDSConfig, run_build_ids
@@ -53,7 +53,7 @@ BAD = {
     "count mismatch": ({"actions": [-1] + A + [1]}, "frame_count", "len(actions) == len(frames)"),
     "empty instruction": ({"instructions": ["fine", ""]}, "empty_instruction", "empty instruction 1"),
     "no instructions": ({"instructions": []}, "empty_instruction", "no instructions"),
-    "missing rgb": ({"video": "images/nowhere"}, "missing_frames", "does not exist"),
+    "missing rgb": ({"video": "images/nowhere"}, "frames_not_released", "not in this release"),
     "outside root": ({"video": "../../.."}, "unsafe_path", "outside the input root"),
 }
 
@@ -96,4 +96,32 @@ def test_missing_image_folders_are_counted(tmp_path):
     res = run_ingest(StreamVLNSource(StreamVLNConfig(ann, root)), tmp_path / "out", LOOSE)
     counts = json.loads((tmp_path / "out" / "manifest.json").read_text())["stages"]["ingest"]["counts"]
     assert (counts["input_episodes"], counts["annotated_with_frames"], counts["rejected"]) == (5, 2, 3)
-    assert counts["rejects_by_kind"] == {"missing_frames": 3} and res.ingested == 2
+    assert counts["rejects_by_kind"] == {"frames_not_released": 3} and res.ingested == 2
+
+
+def test_release_quirks_absent_folders_string_instructions_and_min_actions(tmp_path):
+    # StreamVLN's R2R release ships frames for about half its annotated entries: an entry whose whole
+    # folder is absent is listed in rejects.jsonl but not held against --max-reject-fraction
+    entries = [streamvln_entry(0, "images/ep_a", A), streamvln_entry(1, "images/never_shipped", A),
+               {**streamvln_entry(2, "images/ep_b", A[:2]), "instructions": "walk to the door"}]
+    ann, root = write_streamvln(tmp_path / "in", entries, {"images/ep_a": 12, "images/ep_b": 3})
+    res = run_ingest(StreamVLNSource(StreamVLNConfig(ann, root)), tmp_path / "out", IngestConfig(workers=1))
+    assert (res.input_episodes, res.ingested, res.rejected) == (3, 2, 1)
+    assert res.reason_counts == {"frames_not_released": 1}
+    m = json.loads((tmp_path / "out" / "manifest.json").read_text())["stages"]["ingest"]
+    assert m["complete"] and m["counts"]["annotated_with_frames"] == 2
+    traj = pq.read_table(shard_files(tmp_path / "out", "trajectories", 0)[0]).to_pylist()
+    assert [i["text"] for i in traj[1]["instructions"]] == ["walk to the door"]  # a string, wrapped
+    # --min-actions 4 skips entries with fewer actions entries, as StreamVLN's loader; a selection
+    res = run_ingest(StreamVLNSource(StreamVLNConfig(ann, root, min_actions=4)), tmp_path / "o2",
+                     IngestConfig(workers=1), overwrite=True)
+    assert (res.ingested, res.rejected) == (1, 2)
+    assert res.reason_counts == {"filtered_min_actions": 1, "frames_not_released": 1}
+    # a partial or broken frame set still counts against the fraction
+    (root / "images" / "ep_a" / "rgb" / "005.jpg").unlink()
+    with pytest.raises(TooManyRejects):
+        run_ingest(StreamVLNSource(StreamVLNConfig(ann, root)), tmp_path / "o3", IngestConfig(workers=1))
+    # and the next stage says the ingest is incomplete, and why
+    with pytest.raises(DatasetError, match=r"stage 'ingest' is incomplete \(1 of 3 input episodes were rejected, "
+                       r"more than --max-reject-fraction 0.01 allows"):
+        run_chunk(tmp_path / "o3", HPACConfig(), workers=1)

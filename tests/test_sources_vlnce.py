@@ -176,6 +176,25 @@ def test_janusvln_names_that_disagree_with_gt_reject_the_trajectory(tmp_path):
     assert all(r["kind"] == "frames_disagree" and "says turn_left but gt action" in r["reason"] for r in res.rejects)
 
 
+def test_janusvln_every_episode_folder_is_checked(tmp_path):
+    # a renderer saves one folder per episode: a mislabelled frame in any of them rejects that episode
+    ep, gt = write_vlnce_subset(R2R_VAL_SEEN, tmp_path / "in", 3)
+    eps = [str(e["episode_id"]) for e in _first_ids(ep)]
+    gtd = json.loads(__import__("gzip").open(gt).read())
+    actions = list(gtd[eps[0]]["actions"])
+    for e in eps:
+        write_frames_for(tmp_path / "frames", e, actions, "janus")
+    d = tmp_path / "frames" / eps[2]
+    k = next(i for i, a in enumerate(actions) if a == 1)
+    (d / f"step_{k:04d}_move_forward.png").rename(d / f"step_{k:04d}_turn_left.png")
+    res = run_ingest(VLNCESource(VLNCEConfig(ep, gt, tmp_path / "frames")), tmp_path / "out", LOOSE)
+    assert (res.ingested, res.rejected) == (2, 1)
+    assert res.rejects[0]["episode_id"] == eps[2] and res.rejects[0]["kind"] == "frames_disagree"
+    assert f"step_{k:04d}_turn_left.png says turn_left" in res.rejects[0]["reason"]
+    traj = pq.read_table(shard_files(tmp_path / "out", "trajectories", 0)[0]).to_pylist()
+    assert traj[0]["source_episode_ids"] == eps[:2] and traj[0]["num_frames"] == len(actions) + 1
+
+
 def test_missing_frames_reject_every_instruction_of_the_trajectory(tmp_path):
     ep, gt = write_vlnce_subset(R2R_VAL_SEEN, tmp_path / "in", 6)
     eps = _first_ids(ep)

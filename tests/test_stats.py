@@ -23,7 +23,11 @@ def test_merge_of_shards_equals_stats_of_the_whole(synth_dataset):
 def test_collect_counts(synth_dataset):
     s = collect(synth_dataset)
     m = load_manifest(synth_dataset)
-    assert sum(s["episodes"].values()) == 6
+    assert sum(s["episodes"].values()) == 6 and sum(s["input_episodes"].values()) == 6
+    # the IDS figures say what they count: stop-only chunks are left out, and how many
+    assert "stop-only chunks are left out" in s["ids"]["counted"]
+    assert s["ids"]["stop_only_chunks_left_out"] == m["stages"]["ids"]["counts"]["dropped_stop_chunks"] > 0
+    assert s["ids"]["chunks"] + s["ids"]["stop_only_chunks_left_out"] == m["stages"]["chunk"]["counts"]["ids_chunks"]
     assert s["ids"]["chunks"] == m["stages"]["ids"]["counts"]["samples"]
     assert s["vln"]["chunks"] == m["stages"]["chunk"]["counts"]["vln_chunks"]
     assert sum(s["ids"]["progress_bins"]["count"]) == s["ids"]["chunks"]

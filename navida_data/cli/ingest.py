@@ -52,6 +52,8 @@ def _print(stage: dict, out: Path, resumed: int = 0) -> None:  # type: ignore[ty
     if resumed:
         rows["shards resumed"] = resumed
     console.print(kv_table(f"ingest → {out}", rows))
+    if counts.get("annotated_with_frames") and counts["annotated_with_frames"] < counts["input_episodes"]:
+        console.print(f"{counts['annotated_with_frames']} of {counts['input_episodes']} annotated episodes have frames")
     kinds = counts.get("rejects_by_kind") or {}
     if kinds:
         console.print(kv_table(f"rejected input episodes by reason (details in {out / 'rejects.jsonl'})", kinds))
@@ -111,6 +113,8 @@ def streamvln(
     annotations: Annotated[Path, typer.Option(help="annotations.json: [{id, video, instructions, actions}].")],
     root: Annotated[Path, typer.Option(help="Directory holding <video>/rgb/<n>.jpg.")],
     out: OutDir,
+    min_actions: Annotated[int, typer.Option(
+        "--min-actions", help="Skip entries with fewer actions entries (StreamVLN's loader uses 4); 0 keeps all.")] = 0,
     max_pixels: MaxPixels = DEFAULT_MAX_PIXELS, verify_images: VerifyImages = True,
     strict: Strict = False, max_reject_fraction: MaxRejectFraction = 0.01,
     shard_episodes: MaxEpisodes = DEFAULT_SHARD_EPISODES, workers: Workers = 0, engine: EngineName = "local",
@@ -119,7 +123,7 @@ def streamvln(
     """Ingest StreamVLN's layout (the -1 placeholder, STOP appended, one sample per instruction)."""
     from navida_data.sources.streamvln import StreamVLNConfig, StreamVLNSource
 
-    src = StreamVLNSource(StreamVLNConfig(annotations, root, FrameCheck(max_pixels, verify_images)))
+    src = StreamVLNSource(StreamVLNConfig(annotations, root, FrameCheck(max_pixels, verify_images), min_actions))
     run_and_report(src, out, _ingest_cfg(shard_episodes, strict, max_reject_fraction), overwrite,
                    EngineConfig(engine, workers))
 

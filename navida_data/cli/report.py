@@ -26,16 +26,18 @@ def stats(dataset: DatasetDir,
     if as_json:
         typer.echo(json.dumps(s, indent=2, sort_keys=True))
         return
-    counts = Table(title="episodes and frames per source/split", title_justify="left")
-    for c in ("source/split", "episodes", "frames"):
+    counts = Table(title="trajectories, input episodes and frames per source/split", title_justify="left")
+    for c in ("source/split", "trajectories", "input episodes", "frames"):
         counts.add_column(c, justify="right")
     for k, v in s["episodes"].items():
-        counts.add_row(k, f"{v:,}", f"{s['frames'].get(k, 0):,}")
+        counts.add_row(k, f"{v:,}", f"{s['input_episodes'].get(k, 0):,}", f"{s['frames'].get(k, 0):,}")
     console.print(counts)
     console.print(kv_table("samples", {"ids": s["samples"]["ids"], "vln": s["samples"]["vln"],
                                        "rejected episodes": s["rejected"]}))
     for task in ("ids", "vln"):
         t = s[task]
+        console.print(f"{task.upper()} figures count {t['counted']}"
+                      + (f" ({t['stop_only_chunks_left_out']:,} left out)" if task == "ids" else ""))
         console.print(hist_table(f"{task.upper()}: atomic actions per chunk ({t['chunks']:,} chunks, "
                                  f"{100 * t['fraction_3_to_5']:.1f}% in 3-5, mean {t['mean_atomic_per_chunk']:.2f})",
                                  t["atomic_per_chunk"], "atomic"))

@@ -14,6 +14,7 @@ instructions, so frames are stored once; chunks and samples are still made per r
 from __future__ import annotations
 
 import hashlib
+import io
 import os
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -84,27 +85,33 @@ def fingerprint_file(path: Path) -> str:
 DEFAULT_MAX_PIXELS = 4096 * 4096
 
 
+_PIL_FORMATS = {"JPEG": "jpeg", "MPO": "jpeg", "PNG": "png"}
+
+
+class PixelLimitExceeded(ValueError):
+    """The header declares more pixels than Pillow's decompression-bomb limit lets it open."""
+
+
 def image_header(data: bytes) -> tuple[str, int, int] | None:
-    """(format, width, height) read from a JPEG or PNG header without decoding; None if unknown."""
-    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24:
-        return "png", int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
-    if data[:2] == b"\xff\xd8":
-        i = 2
-        n = len(data)
-        while i + 9 < n:
-            if data[i] != 0xFF:
-                return None
-            marker = data[i + 1]
-            if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
-                i += 2
-                continue
-            length = int.from_bytes(data[i + 2:i + 4], "big")
-            if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-                h = int.from_bytes(data[i + 5:i + 7], "big")
-                w = int.from_bytes(data[i + 7:i + 9], "big")
-                return "jpeg", w, h
-            i += 2 + length
-    return None
+    """(format, width, height) of a JPEG or PNG from its header, without decoding; None if unknown.
+
+    Uses Pillow's lazy ``Image.open`` (it reads the header and stops). Raises
+    :class:`PixelLimitExceeded` when the header declares so many pixels that Pillow refuses it.
+    """
+    import warnings
+
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            with Image.open(io.BytesIO(data), formats=("JPEG", "PNG")) as im:
+                fmt = _PIL_FORMATS.get(str(im.format))
+                return None if fmt is None else (fmt, int(im.width), int(im.height))
+    except Image.DecompressionBombError as e:
+        raise PixelLimitExceeded(str(e)) from e
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError):
+        return None
 
 
 def check_image(data: bytes, file: str, episode: str, max_pixels: int = DEFAULT_MAX_PIXELS,
@@ -112,8 +119,15 @@ def check_image(data: bytes, file: str, episode: str, max_pixels: int = DEFAULT_
     """Validate one encoded image: header, pixel limit (before decoding), then a full decode."""
     if len(data) == 0:
         raise InputError(file, "image file is empty (0 bytes)", episode, kind="bad_image")
-    head = image_header(data)
+    try:
+        head = image_header(data)
+    except PixelLimitExceeded:
+        raise InputError(file, f"image header declares more pixels than Pillow opens, over the limit of "
+                         f"{max_pixels} (--max-pixels); refused before decoding", episode, kind="too_large") from None
     if head is None:
+        if data[:2] == b"\xff\xd8" or data[:8] == b"\x89PNG\r\n\x1a\n":
+            raise InputError(file, "image is truncated or cannot be decoded (its header cannot be read)", episode,
+                             kind="bad_image")
         raise InputError(file, "not a JPEG or PNG image (unreadable header)", episode, kind="bad_image")
     fmt, w, h = head
     if w <= 0 or h <= 0:
@@ -184,11 +198,13 @@ def group_tasks(items: Iterator[tuple[str, str, Any, Any] | InputError]) -> list
 @dataclass(frozen=True)
 class TaskSize:
     """What planning knows of a task before loading it: input episodes it may keep (0 for a reject
-    known at planning), and its frame files and their bytes on disk (None: not known)."""
+    known at planning), its frame files and their bytes on disk (None: not known), and its split
+    (None: the source's one split)."""
 
     episodes: int = 1
     frames: int | None = None
     bytes: int | None = None
+    split: str | None = None
 
 
 def list_dir_stats(d: Path) -> list[tuple[str, int, int]]:

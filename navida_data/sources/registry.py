@@ -16,6 +16,13 @@ PATHS = {"annotations", "images", "root", "episodes", "gt", "frames"}
 def make(kind: str | None, spec: dict[str, Any], where: str, base: Path = Path(".")) -> Source:
     """Build a source from a pipeline's ``[ingest]`` table; relative paths are relative to ``base``
     (the pipeline file's directory)."""
+    if kind == "synthetic":  # generated: no paths and no image checks
+        from navida_data.sources.synthetic import SyntheticConfig, SyntheticSource
+
+        try:
+            return SyntheticSource(SyntheticConfig(**spec))
+        except TypeError as e:
+            raise ConfigError(f"{where}: {e}") from e
     spec = {k: (base / Path(v) if k in PATHS and v is not None else v) for k, v in spec.items()}
     check = FrameCheck(int(spec.pop("max_pixels", DEFAULT_MAX_PIXELS)), bool(spec.pop("verify_images", True)))
     try:

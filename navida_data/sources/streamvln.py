@@ -41,13 +41,18 @@ class Entry:
 
 @dataclass(frozen=True)
 class StreamVLNConfig:
-    """annotations: ``annotations.json``; root: the directory holding ``<video>/rgb/``."""
+    """annotations: ``annotations.json``; root: the directory holding ``<video>/rgb/``;
+    min_actions: skip entries whose ``actions`` list (placeholder included, i.e. its frames) is
+    shorter, as StreamVLN's loader does with 4 (default 0: every entry is kept)."""
 
     annotations: Path
     root: Path
     check: FrameCheck = field(default_factory=FrameCheck)
+    min_actions: int = 0
 
     def __post_init__(self) -> None:
+        if self.min_actions < 0:
+            raise ConfigError(f"--min-actions must be >= 0, got {self.min_actions}")
         if not self.annotations.is_file():
             raise ConfigError(f"--annotations {self.annotations}: no such file")
         if not self.root.is_dir():
@@ -78,7 +83,8 @@ class StreamVLNSource(PlannedSource):
 
     def config(self) -> dict[str, Any]:
         return {"source": self.name, "annotations": str(self.cfg.annotations), "root": str(self.cfg.root),
-                "max_pixels": self.cfg.check.max_pixels, "decode": self.cfg.check.decode}
+                "max_pixels": self.cfg.check.max_pixels, "decode": self.cfg.check.decode,
+                "min_actions": self.cfg.min_actions}
 
     def fingerprints(self) -> dict[str, str]:
         return {str(self.cfg.annotations): fingerprint_file(self.cfg.annotations)}
@@ -98,7 +104,12 @@ class StreamVLNSource(PlannedSource):
             except InputError as err:
                 yield err
                 continue
-            sig = tuple(rec["actions"]) if isinstance(rec["actions"], list) else repr(rec["actions"])
+            acts = rec["actions"]
+            if isinstance(acts, list) and len(acts) < self.cfg.min_actions:
+                yield InputError(file, f"{len(acts)} actions entries, fewer than --min-actions {self.cfg.min_actions} "
+                                 f"(StreamVLN's loader skips them)", e.episode_id, kind="filtered_min_actions")
+                continue
+            sig = tuple(acts) if isinstance(acts, list) else repr(acts)
             yield e.episode_id, str(rec["video"]), sig, e
 
     def frame_dirs(self, task: Group) -> list[Path]:
@@ -110,7 +121,11 @@ class StreamVLNSource(PlannedSource):
         file, eid = first.file, first.episode_id
         try:
             actions = convert_actions(first.record["actions"], file, eid)
-            d = safe_dir(self.cfg.root, str(first.record["video"]), file, eid) / "rgb"
+            video = safe_dir(self.cfg.root, str(first.record["video"]), file, eid)
+            if not video.exists():  # released sets annotate episodes whose frames were never shipped
+                raise InputError(file, f"no frame folder {video}: the entry's frames are not in this release",
+                                 eid, kind="frames_not_released")
+            d = video / "rgb"
             found = list_numbered(d, FRAME_RE, file, eid)
             if len(found) != len(actions):
                 raise InputError(file, f"{len(found)} frames in {d} for {len(actions)} actions entries; the StreamVLN "
@@ -125,6 +140,8 @@ class StreamVLNSource(PlannedSource):
         rejects: list[InputError] = []
         for en in entries:
             texts = en.record["instructions"]
+            if isinstance(texts, str):  # StreamVLN's loader wraps a single instruction into a list
+                texts = [texts]
             try:
                 if not isinstance(texts, list) or not texts:
                     raise InputError(file, "no instructions", en.episode_id, kind="empty_instruction")

@@ -14,7 +14,7 @@ import numpy as np
 from navida_data.actions import Pose, Units
 from navida_data.errors import ConfigError, InputError
 from navida_data.hpac import stable_seed
-from navida_data.sources.base import Episode, Frame
+from navida_data.sources.base import Episode, Frame, TaskSize
 from navida_data.world import render as render_mod
 from navida_data.world.floorplan import CELL_M, FloorPlan, generate_floorplan
 from navida_data.world.instructions import describe
@@ -71,6 +71,16 @@ class SyntheticSource:
     def iter_tasks(self) -> Iterator[int]:
         return iter(range(self.cfg.episodes))
 
+    def split_of(self, i: int) -> str:
+        """Every ``val_every``-th scene is ``val_unseen``, the rest ``train``."""
+        cfg = self.cfg
+        scene = i // cfg.episodes_per_scene
+        return "val_unseen" if cfg.val_every and scene % cfg.val_every == cfg.val_every - 1 else "train"
+
+    def task_sizes(self) -> list[TaskSize]:
+        """One episode per task, with its split (so that shards hold one split each)."""
+        return [TaskSize(1, None, None, self.split_of(i)) for i in range(self.cfg.episodes)]
+
     def episode_id(self, i: int) -> str:
         return f"synth-s{self.cfg.seed}-{i:06d}"
 
@@ -114,7 +124,7 @@ class SyntheticSource:
             frames.append(Frame(k, data, "jpeg", render_mod.WIDTH, render_mod.HEIGHT))
         texts = [describe(plan, actions, poses, units.turn_deg, _rng(cfg.seed, "instruction", i, j))
                  for j in range(cfg.instructions_per_episode)]
-        split = "val_unseen" if cfg.val_every and scene % cfg.val_every == cfg.val_every - 1 else "train"
+        split = self.split_of(i)
         row = {
             "episode_id": eid, "source": self.name, "split": split,
             "scene_id": f"synth-s{cfg.seed}-scene{scene:04d}", "trajectory_id": eid, "source_episode_ids": [eid],

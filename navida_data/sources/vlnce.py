@@ -157,32 +157,54 @@ class VLNCESource(PlannedSource):
                              kind="invalid_record")
         return actions
 
-    def _frames(self, eps: list[VLNCEEpisode], actions: list[int]) -> list[Frame]:
-        assert self.cfg.frames is not None
-        root = self.cfg.frames
-        first = eps[0]
-        d = None
-        for ep in eps:
-            cand = safe_dir(root, ep.episode_id, first.file, ep.episode_id)
-            if cand.is_dir():
-                d = cand
-                break
-        if d is None:
-            raise InputError(first.file, f"no frame directory for episode(s) {[e.episode_id for e in eps]} in {root}",
-                             first.episode_id, kind="missing_frames")
+    def _listing(self, ep: VLNCEEpisode, d: Path, actions: list[int]) -> list[Path]:
+        """The frame files of one episode's folder, checked against the gt without reading them:
+        JanusVLN names must carry the gt action of their frame."""
         names = {p.name for p in d.iterdir()}
         if any(JANUS_FRAME.fullmatch(n) for n in names):
-            found = list_numbered(d, JANUS_FRAME, first.file, first.episode_id)
+            found = list_numbered(d, JANUS_FRAME, ep.file, ep.episode_id)
             for k, (_, p, m) in enumerate(found):
                 want = actions[k] if k < len(actions) else None
                 got = JANUS_ACTIONS[m.group(2)]
                 if want is not None and got != want:
-                    raise InputError(first.file, f"frame {p.name} says {m.group(2)} but gt action {k} is {want}; "
-                                     f"frames and gt disagree", first.episode_id, kind="frames_disagree")
+                    raise InputError(ep.file, f"frame {p.name} says {m.group(2)} but gt action {k} is {want}; "
+                                     f"frames and gt disagree", ep.episode_id, kind="frames_disagree")
         else:
-            found = list_numbered(d, NAVIDA_FRAME, first.file, first.episode_id)
-        frames = read_frames([p for _, p, _ in found], root, first.file, first.episode_id, self.cfg.check)
-        return fit_frames(frames, len(actions), first.file, first.episode_id, str(d))
+            found = list_numbered(d, NAVIDA_FRAME, ep.file, ep.episode_id)
+        if len(found) not in (len(actions), len(actions) + 1):
+            raise InputError(ep.file, f"{len(found)} frames in {d} for {len(actions)} actions (expected N or N + 1)",
+                             ep.episode_id, kind="frame_count")
+        return [p for _, p, _ in found]
+
+    def _frames(self, eps: list[VLNCEEpisode], actions: list[int]) -> tuple[list[Frame], list[InputError]]:
+        """The trajectory's frames, read once, and the episodes rejected on the way.
+
+        Every episode's folder that is given is checked (each episode has its own render); an episode
+        whose folder disagrees with the gt is rejected on its own. The frames are read from the first
+        folder that passes; episodes without a folder share them.
+        """
+        assert self.cfg.frames is not None
+        root = self.cfg.frames
+        bad: list[InputError] = []
+        listed: list[tuple[VLNCEEpisode, Path, list[Path]]] = []
+        for ep in eps:
+            try:
+                d = safe_dir(root, ep.episode_id, ep.file, ep.episode_id)
+                if d.is_dir():
+                    listed.append((ep, d, self._listing(ep, d, actions)))
+            except InputError as e:
+                bad.append(e)
+        for ep, d, files in listed:
+            try:
+                frames = read_frames(files, root, ep.file, ep.episode_id, self.cfg.check)
+                return fit_frames(frames, len(actions), ep.file, ep.episode_id, str(d)), bad
+            except InputError as e:
+                bad.append(e)
+        if not bad:
+            first = eps[0]
+            raise InputError(first.file, f"no frame directory for episode(s) {[e.episode_id for e in eps]} in {root}",
+                             first.episode_id, kind="missing_frames")
+        return [], bad
 
     def frame_dirs(self, task: Group) -> list[Path]:
         if self.cfg.frames is None:
@@ -206,11 +228,23 @@ class VLNCESource(PlannedSource):
             return Loaded(None, rejects, len(eps))
         first = good[0]
         actions = self._check_gt(first)
-        try:
-            frames = self._frames(good, actions) if self.cfg.frames is not None else []
-        except InputError as e:
-            return Loaded(None, rejects + [InputError(e.file, e.reason, ep.episode_id, None, e.kind) for ep in good],
-                          len(eps))
+        frames: list[Frame] = []
+        if self.cfg.frames is not None:
+            try:
+                frames, bad = self._frames(good, actions)
+            except InputError as e:
+                return Loaded(None, rejects + [InputError(e.file, e.reason, ep.episode_id, None, e.kind)
+                                               for ep in good], len(eps))
+            rejects += bad
+            gone = {e.episode for e in bad}
+            good = [ep for ep in good if ep.episode_id not in gone]
+            if not frames:  # every folder given failed: the rest have no frames either
+                rejects += [InputError(ep.file, f"no frame folder of its own, and the trajectory's failed: "
+                                       f"{bad[0].reason}", ep.episode_id, None, bad[0].kind) for ep in good]
+                good = []
+            if not good:
+                return Loaded(None, rejects, len(eps))
+            first = good[0]
         instructions = [{"text": check_text(ep.text, ep.file, ep.episode_id), "language": ep.language,
                          "instruction_id": ep.episode_id, "source_episode_id": ep.episode_id, "instruction_index": 0}
                         for ep in good]

@@ -200,19 +200,26 @@ def test_only_the_row_groups_of_chosen_episodes_are_read(tmp_path: Path, monkeyp
     pf = pq.ParquetFile(frames_file)
     assert pf.metadata.num_row_groups >= 4  # one per episode at least
     eid = "synth-s2-000002"
+    ep_groups = [g for g in range(pf.metadata.num_row_groups)
+                 if eid in pf.read_row_group(g, columns=["episode_id"]).column(0).to_pylist()]
+    assert len(ep_groups) < pf.metadata.num_row_groups
     read: list[int] = []
-    orig = pq.ParquetFile.read_row_groups
+    orig, orig_one = pq.ParquetFile.read_row_groups, pq.ParquetFile.read_row_group
 
     def spy(self, row_groups, *a, **kw):  # type: ignore[no-untyped-def]
         if self.schema_arrow.get_field_index("image") >= 0:
             read.extend(row_groups)
         return orig(self, row_groups, *a, **kw)
 
+    def spy_one(self, i, *a, **kw):  # type: ignore[no-untyped-def]
+        if self.schema_arrow.get_field_index("image") >= 0:
+            read.append(i)
+        return orig_one(self, i, *a, **kw)
+
     monkeypatch.setattr(pq.ParquetFile, "read_row_groups", spy)
+    monkeypatch.setattr(pq.ParquetFile, "read_row_group", spy_one)
     out = tmp_path / "r"
     build_report(d, out, ReportConfig(episode_ids=(eid,)))
-    ep_groups = [g for g in range(pf.metadata.num_row_groups)
-                 if eid in pf.read_row_group(g, columns=["episode_id"]).column(0).to_pylist()]
     assert sorted(read) == ep_groups
     n = pq.read_table(d / "trajectories", filters=[("episode_id", "=", eid)]).column("num_frames")[0].as_py()
     assert len(list((out / "thumbs").rglob("*.jpg"))) == n
@@ -237,6 +244,8 @@ def test_episode_choice_is_seeded_complete_and_covers_splits(sizes: list[int], n
 def test_seed_changes_the_choice_and_ids_pick_episodes() -> None:
     index = refs([("train", 40), ("val", 10)])
     assert choose_episodes(index, 5, 0) != choose_episodes(index, 5, 1)
+    big = choose_episodes(refs([("train", 220), ("val", 20)]), 50, 0)  # proportional, every split shown
+    assert sum(r.split == "val" for r in big) == 4
     assert [r.episode_id for r in choose_episodes(index, 5, 0, ["val-003", "train-001"])] == ["train-001", "val-003"]
     with pytest.raises(DatasetError, match="no trajectory with id 'nope'"):
         choose_episodes(index, 5, 0, ["nope"])

@@ -22,6 +22,7 @@ import pyarrow.parquet as pq
 
 from navida_data import layout
 from navida_data.errors import DatasetError
+from navida_data.reader import ShardFrames
 from navida_data.schemas import check_schema
 from navida_data.shards import shard_files, table_schema_name
 
@@ -114,8 +115,9 @@ def episode_index(root: Path, m: dict[str, Any], shards: Iterable[int]) -> list[
 def choose_episodes(index: list[EpisodeRef], n: int, seed: int, ids: Iterable[str] = ()) -> list[EpisodeRef]:
     """The episodes to show: ``ids`` when given (each must exist), else ``n`` drawn with ``seed``.
 
-    The draw shuffles each source/split with its own seeded generator and takes them in turn, so
-    every split is shown however small it is, and the choice does not depend on shard order.
+    Each source/split gets a share proportional to its size, at least one while ``n`` allows (so a
+    small validation split is shown too), drawn by shuffling it with its own seeded generator: the
+    choice does not depend on shard order or on the other splits' draws.
     The result is sorted by (source, split, episode_id).
     """
     ids = list(dict.fromkeys(ids))
@@ -131,18 +133,28 @@ def choose_episodes(index: list[EpisodeRef], n: int, seed: int, ids: Iterable[st
         groups: dict[tuple[str, str], list[EpisodeRef]] = {}
         for r in sorted(index, key=lambda r: r.episode_id):
             groups.setdefault((r.source, r.split), []).append(r)
-        queues = []
-        for key in sorted(groups):
-            g = groups[key]
-            random.Random(f"{seed}:{key[0]}/{key[1]}").shuffle(g)
-            queues.append(g)
-        chosen = []
-        i = 0
-        while len(chosen) < n and any(i < len(q) for q in queues):
-            chosen.extend(q[i] for q in queues if i < len(q))
-            i += 1
-        chosen = chosen[:n]
+        keys = sorted(groups)
+        for key in keys:
+            random.Random(f"{seed}:{key[0]}/{key[1]}").shuffle(groups[key])
+        quota = _quotas([len(groups[k]) for k in keys], n)
+        chosen = [r for k, q in zip(keys, quota) for r in groups[k][:q]]
     return sorted(chosen, key=lambda r: (r.source, r.split, r.episode_id))
+
+
+def _quotas(sizes: list[int], n: int) -> list[int]:
+    """How many of each group to take: proportional to its size, at least one each while n allows,
+    the rest by largest remainder; the quotas add up to min(n, sum(sizes))."""
+    total = sum(sizes)
+    if n >= total:
+        return list(sizes)
+    q = [min(s, max(1, n * s // total)) for s in sizes]
+    while sum(q) > n:  # more groups than n: drop from the largest quota (then the last groups)
+        i = max(range(len(q)), key=lambda j: (q[j], -j))
+        q[i] -= 1
+    while sum(q) < n:
+        i = max((j for j in range(len(q)) if q[j] < sizes[j]), key=lambda j: (n * sizes[j] / total - q[j], -j))
+        q[i] += 1
+    return q
 
 
 def split_counts(root: Path, m: dict[str, Any], shards: Iterable[int]) -> dict[str, dict[str, int]]:
@@ -249,14 +261,15 @@ def iter_episode_data(root: Path, m: dict[str, Any], chosen: list[EpisodeRef]) -
                 cols = [f.name for f in pq.read_schema(p) if f.name != "images"]
                 for r in read_episode_rows(p, wanted, cols).to_pylist():
                     samples[table].setdefault(r["episode_id"], []).append(r)
-        frames: dict[str, dict[int, bytes]] = {}
-        for p in shard_files(root, "frames", k) if complete(m, "ingest") else []:
-            t = read_episode_rows(p, wanted, ["episode_id", "step", "image"])
-            for e, s, b in zip(*(t.column(c).to_pylist() for c in ("episode_id", "step", "image"))):
-                frames.setdefault(e, {})[s] = b
+        # the frames through the public reader's join: only the row groups that may hold the episode
+        shard_frames = ShardFrames(root, k, None) if any(traj[e]["num_frames"] for e in wanted if e in traj) else None
         for r in refs:
             if r.episode_id not in traj:
                 raise DatasetError(f"{root}: trajectory {r.episode_id!r} of shard {k} could not be read")
-            yield EpisodeData(r, traj[r.episode_id], chunks.get(r.episode_id, []),
-                              samples["ids"].get(r.episode_id, []), samples["vln"].get(r.episode_id, []),
-                              frames.pop(r.episode_id, {}))
+            row = traj[r.episode_id]
+            frames: dict[int, bytes] = {}
+            if shard_frames is not None and row["num_frames"]:
+                refs_ = [{"episode_id": r.episode_id, "step": s} for s in range(row["num_frames"])]
+                frames = dict(enumerate(shard_frames.get(refs_, f"episode {r.episode_id}")))
+            yield EpisodeData(r, row, chunks.get(r.episode_id, []), samples["ids"].get(r.episode_id, []),
+                              samples["vln"].get(r.episode_id, []), frames)

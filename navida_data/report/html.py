@@ -101,7 +101,7 @@ def _stage_section(m: dict[str, Any]) -> str:
             rows["upstream keys"] = st["upstream"]
         rows["stage key"] = st.get("key", "")
         seeds = {k: v for k, v in {**st.get("source", {}), **st.get("config", {})}.items() if "seed" in k}
-        title = f"{name}" + (f" · seed {', '.join(f'{k}={v}' for k, v in seeds.items())}" if seeds else "")
+        title = name + "".join(f" · {k.replace('_', ' ')} {v}" for k, v in seeds.items())
         parts.append(f'<div class="stage"><h3>{e(title)}</h3>{kv(rows)}</div>')
     return f'<div class="cols stages">{"".join(parts)}</div>'
 
@@ -345,8 +345,8 @@ def episode_page(ep: EpisodeData, thumbs: Mapping[int, str], replay: dict[str, A
         path_html = (f'<div class="cols"><div>{svg}</div><div>{legend}{rep}<p class="muted">Hover a frame of the '
                      "filmstrip to mark its pose on the path.</p></div></div>")
     body = (f"<header>{nav}<h1>{e(row['episode_id'])}</h1></header>"
-            f'<section><div class="cols"><div>{kv(facts)}</div><div><h2>Instructions</h2><ol class="instructions">'
-            f"{instr}</ol></div></div></section>"
+            '<p class="facts">' + "".join(f"<span><b>{e(k)}</b> {num(v)}</span>" for k, v in facts.items()) + "</p>"
+            f'<section><h2>Instructions</h2><ol class="instructions">{instr}</ol></section>'
             "<section><h2>Timeline</h2><p>"
             + ("Frame <i>k</i> is the view before action <i>k</i>. Below the frames, " if ep.frames else
                "This episode has no frames: the timeline shows its actions. Below them, ")

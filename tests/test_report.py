@@ -147,9 +147,10 @@ def test_episode_page_shows_instructions_actions_chunks_path_and_samples(report:
     assert [int(s) for _, s in cells] == list(range(traj["num_frames"]))
     assert html.count('class="act a1"') == traj["actions"].count(1)
     chunks = pq.read_table(synth_dataset / "chunks", filters=[("episode_id", "=", eid)]).to_pylist()
-    for row in chunks:
-        spans = re.findall(rf'class="chunk {row["task"]} c\d[^"]*" style="grid-column:(\d+) / span (\d+);', html)
-        assert [(int(a) - 2, int(b)) for a, b in spans] == [(c["start_step"], c["num_atomic"]) for c in row["chunks"]]
+    for task in ("vln", "ids"):  # every chunking of the episode (one per record when chunked per record)
+        spans = re.findall(rf'class="chunk {task} c\d[^"]*" style="grid-column:(\d+) / span (\d+);', html)
+        want = [(c["start_step"], c["num_atomic"]) for r in chunks if r["task"] == task for c in r["chunks"]]
+        assert sorted((int(a) - 2, int(b)) for a, b in spans) == sorted(want)
     assert html.count('<line class="head"') == len(traj["poses"])
     ids = pq.read_table(synth_dataset / "ids", filters=[("episode_id", "=", eid)])
     vln = pq.read_table(synth_dataset / "vln", filters=[("episode_id", "=", eid)])

@@ -8,11 +8,12 @@ import sys
 import typer
 
 from navida_data import __version__
-from navida_data.cli import ingest, report, site, stages
+from navida_data.cli import export, ingest, report, site, stages
 
 app = typer.Typer(name="navida-data", help="Build NaVIDA's HPAC-chunked IDS and VLN training data.",
                   no_args_is_help=True, pretty_exceptions_enable=False, add_completion=False)
 app.add_typer(ingest.app, name="ingest")
+app.add_typer(export.app, name="export")
 app.command("chunk", epilog="Example: navida-data chunk data/synth --p 0.7 --n 3 --seed 0")(stages.chunk)
 app.command("build-ids", epilog="Example: navida-data build-ids data/synth --embed-images")(stages.build_ids)
 app.command("build-vln", epilog="Example: navida-data build-vln data/synth --history 8")(stages.build_vln)

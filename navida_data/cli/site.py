@@ -32,3 +32,18 @@ def report(dataset: DatasetDir,
         "episode pages": res.episodes, "thumbnails": res.thumbnails, "files": res.files,
         "size": f"{res.bytes / 2**20:.2f} MiB", "time": f"{time.perf_counter() - t0:.1f} s",
         "open": (out / "index.html").resolve().as_uri()}))
+
+
+def export_rerun(dataset: DatasetDir,
+                 episode: Annotated[str, typer.Option("--episode", help="The trajectory to export (its episode_id).",
+                                                      show_default=False)],
+                 out: Annotated[Path, typer.Option("--out", "-o", help="The .rrd file to write.", show_default=False)],
+                 ) -> None:
+    """Write one episode as a Rerun recording: frames on a step timeline, the 3D path with the heading,
+    actions and HPAC chunks as text annotations (needs navida-data[viz])."""
+    from navida_data.report.rrd import export_rerun as run
+
+    res = run(dataset, episode, out)
+    console.print(kv_table(f"rerun → {out}", {"episode": res.episode_id, "steps": res.steps, "frames": res.frames,
+                                             "chunks": res.chunks, "size": f"{res.bytes / 2**20:.2f} MiB",
+                                             "view": f"rerun {out}"}))

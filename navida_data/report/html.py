@@ -199,12 +199,17 @@ def chunking_rows(ep: EpisodeData) -> list[tuple[str, str, list[dict[str, Any]]]
     for r in sorted(ep.chunkings, key=lambda r: (r["task"] != "vln", r.get("instruction_index") or 0,
                                                    r.get("source_episode_id") or "")):
         label = r["task"].upper()
-        if r.get("instruction_index") is not None and r["task"] == "vln":
-            label += f" · instr {r['instruction_index']}"
-        if r.get("source_episode_id"):
-            label += f" · {r['source_episode_id']}"
+        if r.get("source_episode_id"):  # per-record chunkings: name the record
+            label += f" · {record_name(r)}"
         out.append((label, r["task"], r["chunks"]))
     return out
+
+
+def record_name(r: Mapping[str, Any]) -> str:
+    """A record (one instruction of one input episode) as shown: its input episode id, and the
+    instruction's index when it is not the first."""
+    idx = r.get("instruction_index") or 0
+    return f"{r.get('source_episode_id')}" + (f" [{idx}]" if idx else "")
 
 
 def chunk_text(c: dict[str, Any], units: Units) -> str:
@@ -286,18 +291,26 @@ def _samples(ep: EpisodeData, thumbs: Mapping[int, str]) -> str:
         hist = "".join(_img(thumbs, st, f"h{i} · {st}", "hist") for i, st in enumerate(refs[:-1]))
         return [f'<div class="hist-row">{hist}</div>', _img(thumbs, refs[-1], f"current · step {refs[-1]}")]
 
-    if ep.ids:
-        common, tab = _sample_table(sorted(ep.ids, key=lambda s: s["sample_id"]), ["current view", "goal view"],
-                                    ids_views)
-        out.append(f'<h3>IDS triplets ({len(ep.ids)})</h3><p>current view + goal view → the chunk that moves the '
+    def key(s: dict[str, Any]) -> tuple[str, int]:
+        return str(s.get("source_episode_id") or ""), int(s.get("instruction_index") or 0)
+
+    ids_groups: dict[tuple[str, int], list[dict[str, Any]]] = {}
+    for s in ep.ids:
+        ids_groups.setdefault(key(s) if s.get("source_episode_id") else ("", 0), []).append(s)
+    for k in sorted(ids_groups):
+        g = sorted(ids_groups[k], key=lambda s: s["sample_id"])
+        common, tab = _sample_table(g, ["current view", "goal view"], ids_views)
+        of = f" of record {e(record_name(g[0]))}" if len(ids_groups) > 1 else ""
+        out.append(f'<h3>IDS triplets{of} ({len(g)})</h3><p>current view + goal view → the chunk that moves the '
                    f"agent from one to the other.</p>{common}{tab}")
-    groups: dict[int, list[dict[str, Any]]] = {}
+    groups: dict[tuple[str, int], list[dict[str, Any]]] = {}
     for s in ep.vln:
-        groups.setdefault(int(s["instruction_index"]), []).append(s)
-    for idx in sorted(groups):
-        g = sorted(groups[idx], key=lambda s: s["sample_id"])
+        groups.setdefault(key(s), []).append(s)
+    for k in sorted(groups):
+        g = sorted(groups[k], key=lambda s: s["sample_id"])
         common, tab = _sample_table(g, ["history", "current view"], vln_views)
-        out.append(f'<h3>VLN samples of instruction {idx} ({len(g)})</h3><p class="quote">{e(g[0]["instruction"])}'
+        of = f"record {e(record_name(g[0]))}" if g[0].get("source_episode_id") else f"instruction {k[1]}"
+        out.append(f'<h3>VLN samples of {of} ({len(g)})</h3><p class="quote">{e(g[0]["instruction"])}'
                    f"</p><p>history frames (in order) + current view → the next chunk.</p>{common}{tab}")
     if not out:
         return ('<p class="muted">No samples: <code>build-ids</code> / <code>build-vln</code> have not run on '

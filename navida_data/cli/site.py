@@ -39,8 +39,7 @@ def export_rerun(dataset: DatasetDir,
                                                       show_default=False)],
                  out: Annotated[Path, typer.Option("--out", "-o", help="The .rrd file to write.", show_default=False)],
                  ) -> None:
-    """Write one episode as a Rerun recording: frames on a step timeline, the 3D path with the heading,
-    actions and HPAC chunks as text annotations (needs navida-data[viz])."""
+    """One episode as a Rerun recording: frames, 3D path, actions and chunks on a step timeline (viz extra)."""
     from navida_data.report.rrd import export_rerun as run
 
     res = run(dataset, episode, out)

@@ -58,3 +58,15 @@ def r2r_gt() -> dict[str, dict]:
         pytest.skip("shared R2R-CE data not present")
     with gzip.open(R2R_VAL_SEEN / "val_seen_gt.json.gz") as f:
         return json.load(f)
+
+
+@pytest.fixture(scope="session")
+def synth_val_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A complete 6-episode synthetic dataset with a ``val_unseen`` scene (episodes 4 and 5; 2 shards)."""
+    root = tmp_path_factory.mktemp("synthval") / "d"
+    run_ingest(SyntheticSource(SyntheticConfig(episodes=6, seed=0, episodes_per_scene=2, val_every=3)), root,
+               IngestConfig(workers=1, max_episodes=3))
+    run_chunk(root, HPACConfig(seed=0), 1)
+    run_build_ids(root, IDSConfig(), 1)
+    run_build_vln(root, VLNConfig(), 1)
+    return root

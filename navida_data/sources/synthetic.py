@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from functools import lru_cache
@@ -51,6 +52,18 @@ def _rng(seed: int, *key: object) -> np.random.Generator:
 def _scene(seed: int, scene: int) -> tuple[FloorPlan, np.ndarray, render_mod.Renderer]:
     plan = generate_floorplan(_rng(seed, "scene", scene))
     return plan, walkable(plan), render_mod.Renderer(plan)
+
+
+_SCENE_ID = re.compile(r"synth-s(-?\d+)-scene(\d+)")
+
+
+def load_scene(scene_id: str) -> tuple[FloorPlan, np.ndarray, render_mod.Renderer]:
+    """The floor plan, walkable mask and renderer of a synthetic ``scene_id`` (``synth-s{seed}-scene{k}``),
+    exactly as ingest built them."""
+    m = _SCENE_ID.fullmatch(scene_id)
+    if m is None:
+        raise InputError("<synthetic>", f"scene id {scene_id!r} is not a synthetic scene (synth-s<seed>-scene<k>)")
+    return _scene(int(m.group(1)), int(m.group(2)))
 
 
 class SyntheticSource:

@@ -1,0 +1,169 @@
+"""Closed-loop navigation in the synthetic world, with VLN-CE kinematics.
+
+An episode is a trajectory row of a dataset built from the synthetic source (``scene_id``
+``synth-s{seed}-scene{k}``): the environment rebuilds its floor plan and renderer exactly as ingest
+did (:func:`navida_data.sources.synthetic.load_scene`), resets the agent to the episode's start pose
+and renders every view as ingest stored its frames (320x240 JPEG, quality 90).
+
+Kinematics: FORWARD moves 0.25 m along the heading, TURN_LEFT/RIGHT turn 15 degrees (the episode's
+own units), STOP ends the episode. Collision: a forward step whose end point (a disc of
+``AGENT_RADIUS_M``) overlaps a wall or a landmark is not taken; the agent stays where it is, as
+VLN-CE's simulator without sliding. The episode also ends after ``max_steps`` atomic actions (500,
+VLN-CE's limit). Distances to the goal are geodesic on the floor plan's free cells (8-connected, on
+the 0.25 m grid), as VLN-CE's ``DistanceToGoal`` measures them on the navmesh.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from navida_data.actions import Action, Pose, Units, heading, wrap_angle
+from navida_data.errors import DatasetError
+from navida_data.manifest import load_manifest, shard_ids
+from navida_data.shards import read_shard
+from navida_data.sources.synthetic import load_scene
+from navida_data.train.metrics import EpisodeMetrics, dedup, episode_metrics
+from navida_data.world.floorplan import CELL_M
+from navida_data.world.planner import geodesic
+
+MAX_STEPS = 500
+AGENT_RADIUS_M = 0.1
+
+
+@dataclass(frozen=True)
+class NavEpisode:
+    """One evaluation episode: an instruction over a trajectory row, with its ground truth."""
+
+    episode_id: str
+    instruction_index: int
+    instruction: str
+    scene_id: str
+    start: Pose
+    goal: tuple[float, float, float]
+    gt_actions: tuple[int, ...]
+    gt_locations: np.ndarray       # (k, 3): start, then one position per forward step
+    geodesic_m: float
+    units: Units
+
+    @property
+    def key(self) -> str:
+        return f"{self.episode_id}:{self.instruction_index:02d}"
+
+
+def iter_episodes(root: Path, split: str) -> Iterator[NavEpisode]:
+    """Every (trajectory, instruction) of ``split`` in the dataset, in shard order."""
+    m = load_manifest(root)
+    if "ingest" not in m.get("stages", {}):
+        raise DatasetError(f"{root}: no ingest stage in the manifest; build the dataset first")
+    cols = ["episode_id", "split", "scene_id", "instructions", "actions", "poses", "forward_m", "turn_deg", "info"]
+    found = False
+    for shard in shard_ids(m):
+        for row in read_shard(root, "trajectories", shard, columns=cols).to_pylist():
+            if row["split"] != split:
+                continue
+            found = True
+            eid = row["episode_id"]
+            if not row["poses"]:
+                raise DatasetError(f"{root}: episode {eid}: field poses is empty; closed-loop evaluation needs "
+                                   f"the start pose")
+            info = json.loads(row["info"] or "{}")
+            if "goal" not in info or "geodesic_distance" not in info:
+                raise DatasetError(f"{root}: episode {eid}: field info has no goal/geodesic_distance; closed-loop "
+                                   f"evaluation needs a synthetic-world dataset")
+            p0 = row["poses"][0]
+            gx, gy, gz = (float(v) for v in info["goal"])
+            pts = np.array([[p["x"], p["y"], p["z"]] for p in row["poses"]], np.float64)
+            for j, ins in enumerate(row["instructions"]):
+                yield NavEpisode(eid, j, ins["text"], row["scene_id"], Pose(p0["x"], p0["y"], p0["z"], p0["yaw"]),
+                                 (gx, gy, gz), tuple(row["actions"]), dedup(pts),
+                                 float(info["geodesic_distance"]), Units(row["forward_m"], row["turn_deg"]))
+    if not found:
+        raise DatasetError(f"{root}: no trajectories of split {split!r}")
+
+
+class NavEnv:
+    """One episode at a time: ``reset`` then ``step`` until ``done``."""
+
+    def __init__(self, episode: NavEpisode, max_steps: int = MAX_STEPS) -> None:
+        self.episode = episode
+        self.max_steps = max_steps
+        self.plan, _walkable, self.renderer = load_scene(episode.scene_id)
+        gx, _, gz = episode.goal
+        self._goal_field = geodesic(self.plan.grid == 0, (int(gz // CELL_M), int(gx // CELL_M)))
+        self.reset()
+
+    def reset(self) -> bytes:
+        self.pose = self.episode.start
+        self.steps = 0
+        self.stopped = False
+        self.collisions = 0
+        self.positions = [self._xyz()]
+        self.distances = [self.distance_to_goal()]
+        return self.observe()
+
+    @property
+    def done(self) -> bool:
+        return self.stopped or self.steps >= self.max_steps
+
+    def _xyz(self) -> tuple[float, float, float]:
+        return (self.pose.x, self.pose.y, self.pose.z)
+
+    def observe(self) -> bytes:
+        """The current view, rendered and encoded exactly as ingest stores frames (JPEG bytes)."""
+        return self.renderer.render_jpeg(self.pose)
+
+    def distance_to_goal(self) -> float:
+        """Geodesic distance (m) from the agent's cell to the goal's cell; Euclidean if the goal is unreachable."""
+        r, c = int(self.pose.z // CELL_M), int(self.pose.x // CELL_M)
+        rows, cols = self._goal_field.shape
+        d = self._goal_field[r, c] if 0 <= r < rows and 0 <= c < cols else np.inf
+        if not np.isfinite(d):
+            gx, _, gz = self.episode.goal
+            return math.hypot(self.pose.x - gx, self.pose.z - gz)
+        return float(d * CELL_M)
+
+    def _blocked(self, x: float, z: float) -> bool:
+        grid = self.plan.grid
+        rows, cols = grid.shape
+        r = AGENT_RADIUS_M
+        for px, pz in ((x, z), (x - r, z - r), (x + r, z - r), (x - r, z + r), (x + r, z + r)):
+            rr, cc = int(pz // CELL_M), int(px // CELL_M)
+            if not (0 <= rr < rows and 0 <= cc < cols) or grid[rr, cc] != 0:
+                return True
+        return False
+
+    def step(self, action: int) -> bytes | None:
+        """Apply one atomic action; returns the new view, or ``None`` once the episode is over."""
+        if self.done:
+            raise RuntimeError("step() after the episode ended; call reset()")
+        u = self.episode.units
+        p = self.pose
+        if action == Action.STOP:
+            self.stopped = True
+        elif action == Action.FORWARD:
+            dx, dz = heading(p.yaw)
+            nx, nz = p.x + u.forward_m * dx, p.z + u.forward_m * dz
+            if self._blocked(nx, nz):
+                self.collisions += 1
+            else:
+                self.pose = Pose(nx, p.y, nz, p.yaw)
+        elif action in (Action.TURN_LEFT, Action.TURN_RIGHT):
+            turn = math.radians(u.turn_deg) * (1 if action == Action.TURN_LEFT else -1)
+            self.pose = Pose(p.x, p.y, p.z, wrap_angle(p.yaw + turn))
+        else:
+            raise ValueError(f"unknown action id {action}")
+        self.steps += 1
+        self.positions.append(self._xyz())
+        self.distances.append(self.distance_to_goal())
+        return None if self.done else self.observe()
+
+    def metrics(self) -> EpisodeMetrics:
+        e = self.episode
+        return episode_metrics(e.key, np.array(self.positions), e.gt_locations, self.distances, e.geodesic_m,
+                               self.stopped, self.steps)

@@ -1,0 +1,273 @@
+"""The small reference model: one CNN for every image, a word-level instruction encoder, and a
+decoder over the action-grammar tokens that VLN and IDS share (the paper's single action space).
+
+- Images (history, current and goal views) go through the same CNN at ``ModelConfig.image_w`` x
+  ``image_h`` (96x80 by default); each view gets a learned type (history / current / goal) and
+  position embedding, and a GRU reads the views in order.
+- The instruction is lower-cased and split into words (:func:`words_of`); a vocabulary built from
+  the training instructions (saved with the checkpoint) maps them to ids, unknown words to
+  ``<unk>``; an embedding and a GRU encode it. IDS samples have no instruction: their text is the
+  single token ``<ids>``.
+- A GRU decoder, initialised from the fused context (views, instruction, task), emits the target
+  text as grammar tokens (``forward``, ``75``, ``cm``, ``,``, ``turn``, ``left``, ...,
+  ``stop``, ``<eos>``); the loss is cross-entropy on the target tokens only (padding ignored).
+  Greedy decoding gives text that the release evaluator's lenient reader then executes.
+"""
+
+from __future__ import annotations
+
+import re
+from collections import Counter
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from navida_data.errors import ConfigError
+
+PAD, UNK, BOS, EOS = "<pad>", "<unk>", "<bos>", "<eos>"
+IDS_TEXT = "<ids>"
+TASKS = ("vln", "ids")
+VIEW_HISTORY, VIEW_CURRENT, VIEW_GOAL = 0, 1, 2
+_WORD = re.compile(r"[a-z]+|\d+|[^\sa-z\d]")
+_ACTION_TOKEN = re.compile(r"[a-z]+|\d+|,")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """image_w x image_h: the model's input size (pixels); dim: width of every hidden state;
+    word_dim: embedding size of words and action tokens; max_views: views per sample at most
+    (8 history + current); max_target_tokens: decoding length limit, ``<eos>`` included."""
+
+    image_w: int = 96
+    image_h: int = 80
+    dim: int = 128
+    word_dim: int = 64
+    max_views: int = 9
+    max_target_tokens: int = 16
+
+    def __post_init__(self) -> None:
+        if self.image_w < 16 or self.image_h < 16 or self.image_w % 16 or self.image_h % 16:
+            raise ConfigError(f"image size must be multiples of 16 (>= 16), got {self.image_w}x{self.image_h}")
+        if min(self.dim, self.word_dim, self.max_views, self.max_target_tokens) < 1:
+            raise ConfigError("model sizes must be positive")
+
+
+def words_of(text: str) -> list[str]:
+    """Word-level tokens of an instruction: lower-cased words, numbers and punctuation marks."""
+    return _WORD.findall(text.lower())
+
+
+def action_tokens_of(text: str) -> list[str]:
+    """Grammar tokens of an action text: ``forward 75 cm, stop`` -> forward 75 cm , stop."""
+    return _ACTION_TOKEN.findall(text.lower())
+
+
+def text_of_tokens(tokens: Iterable[str]) -> str:
+    """Join grammar tokens back to text (``,`` sticks to the word before it)."""
+    out = ""
+    for t in tokens:
+        out = out + t if t == "," or not out else out + " " + t
+    return out
+
+
+class Vocab:
+    """An ordered token list; index 0 is ``<pad>``."""
+
+    def __init__(self, tokens: Sequence[str]) -> None:
+        if not tokens or tokens[0] != PAD:
+            raise ValueError("a vocabulary starts with <pad>")
+        self.tokens = list(tokens)
+        self.index = {t: i for i, t in enumerate(self.tokens)}
+        if len(self.index) != len(self.tokens):
+            raise ValueError("duplicate tokens in a vocabulary")
+
+    def __len__(self) -> int:
+        return len(self.tokens)
+
+    def ids(self, tokens: Iterable[str]) -> list[int]:
+        unk = self.index.get(UNK)
+        out = []
+        for t in tokens:
+            i = self.index.get(t, unk)
+            if i is None:
+                raise KeyError(f"token {t!r} is not in the vocabulary")
+            out.append(i)
+        return out
+
+
+def build_word_vocab(instructions: Iterable[str], min_count: int = 1) -> Vocab:
+    """Words of the training instructions, most frequent first (ties by the word), deterministic."""
+    counts = Counter(w for text in instructions for w in words_of(text))
+    words = sorted((w for w, c in counts.items() if c >= min_count), key=lambda w: (-counts[w], w))
+    return Vocab([PAD, UNK, IDS_TEXT, *words])
+
+
+def build_action_vocab(targets: Iterable[str]) -> Vocab:
+    """Grammar tokens of the training targets (and the NaVIDA grammar at 25 cm / 15 deg)."""
+    base = "forward 25 50 75 cm , turn left right 15 30 45 degree stop".split()
+    seen = dict.fromkeys(base)
+    for t in targets:
+        seen.update(dict.fromkeys(action_tokens_of(t)))
+    return Vocab([PAD, BOS, EOS, *seen])
+
+
+class ImageEncoder(nn.Module):
+    """A 4x4 patch embedding and two stride-2 convolutions, then a linear layer: (B, 3, H, W) uint8 -> (B, dim).
+
+    Sized for a CPU: about 1.2 M multiply-adds per 96x80 image."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        self.conv = nn.Sequential(
+            nn.Conv2d(3, 16, 4, stride=4), nn.ReLU(),
+            nn.Conv2d(16, 32, 3, stride=2, padding=1), nn.ReLU(),
+            nn.Conv2d(32, 32, 3, stride=2, padding=1), nn.ReLU(),
+        )
+        self.proj = nn.Linear(32 * (cfg.image_h // 16) * (cfg.image_w // 16), cfg.dim)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        x = images.float() / 255.0 - 0.5
+        return torch.relu(self.proj(self.conv(x).flatten(1)))
+
+
+def _last(outputs: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+    """The GRU output at each sequence's last real position (B, T, D) -> (B, D)."""
+    idx = (lengths - 1).clamp(min=0).view(-1, 1, 1).expand(-1, 1, outputs.shape[2])
+    return outputs.gather(1, idx).squeeze(1)
+
+
+class NavModel(nn.Module):
+    """VLN and IDS in one network; see the module docstring."""
+
+    def __init__(self, cfg: ModelConfig, n_words: int, n_actions: int) -> None:
+        super().__init__()
+        self.cfg = cfg
+        d, e = cfg.dim, cfg.word_dim
+        self.image = ImageEncoder(cfg)
+        self.view_type = nn.Embedding(3, d)
+        self.view_pos = nn.Embedding(cfg.max_views, d)
+        self.views = nn.GRU(d, d, batch_first=True)
+        self.words = nn.Embedding(n_words, e, padding_idx=0)
+        self.text = nn.GRU(e, d, batch_first=True)
+        self.task = nn.Embedding(len(TASKS), d)
+        self.fuse = nn.Sequential(nn.Linear(3 * d, d), nn.Tanh())
+        self.tokens = nn.Embedding(n_actions, e, padding_idx=0)
+        self.decoder = nn.GRU(e + d, d, batch_first=True)
+        self.out = nn.Linear(d, n_actions)
+
+    def context(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        images = batch["images"]                      # (B, V, 3, H, W) uint8, padded
+        b, v = images.shape[:2]
+        feats = self.image(images.flatten(0, 1)).view(b, v, -1)
+        pos = torch.arange(v).unsqueeze(0).expand(b, -1)
+        feats = feats + self.view_type(batch["view_types"]) + self.view_pos(pos)
+        h_views = _last(self.views(feats)[0], batch["num_views"])
+        h_text = _last(self.text(self.words(batch["words"]))[0], batch["num_words"])
+        return self.fuse(torch.cat([h_views, h_text, self.task(batch["task"])], dim=1))
+
+    def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Logits (B, T, n_actions) for the teacher-forced decoder inputs ``batch['dec_in']``."""
+        ctx = self.context(batch)
+        inp = self.tokens(batch["dec_in"])
+        inp = torch.cat([inp, ctx.unsqueeze(1).expand(-1, inp.shape[1], -1)], dim=2)
+        out, _ = self.decoder(inp, ctx.unsqueeze(0).contiguous())
+        return self.out(out)
+
+    def loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Cross-entropy on the target tokens only (padding positions are ignored)."""
+        logits = self.forward(batch)
+        return nn.functional.cross_entropy(logits.flatten(0, 1), batch["dec_out"].flatten(), ignore_index=0)
+
+    @torch.no_grad()
+    def generate(self, batch: dict[str, torch.Tensor], bos: int, eos: int) -> list[list[int]]:
+        """Greedy decoding: token ids per sample, without ``<eos>``."""
+        ctx = self.context(batch)
+        b = ctx.shape[0]
+        h = ctx.unsqueeze(0).contiguous()
+        tok = torch.full((b, 1), bos, dtype=torch.long)
+        done = torch.zeros(b, dtype=torch.bool)
+        out: list[list[int]] = [[] for _ in range(b)]
+        for _ in range(self.cfg.max_target_tokens):
+            inp = torch.cat([self.tokens(tok), ctx.unsqueeze(1)], dim=2)
+            o, h = self.decoder(inp, h)
+            logits = self.out(o[:, -1])
+            logits[:, 0] = -torch.inf      # never <pad>
+            logits[:, bos] = -torch.inf
+            nxt = logits.argmax(dim=1)
+            for i in range(b):
+                if not done[i] and int(nxt[i]) != eos:
+                    out[i].append(int(nxt[i]))
+            done |= nxt == eos
+            if bool(done.all()):
+                break
+            tok = nxt.unsqueeze(1)
+        return out
+
+
+@dataclass(frozen=True)
+class Example:
+    """One model input: ``task`` vln or ids, the views in order (uint8 H x W x 3 at the model's size),
+    their types, the instruction (``None`` for IDS) and the target text (``None`` at inference)."""
+
+    task: str
+    images: tuple[np.ndarray, ...]
+    view_types: tuple[int, ...]
+    instruction: str | None
+    target_text: str | None = None
+
+
+def vln_example(history: Sequence[np.ndarray], current: np.ndarray, instruction: str,
+                target_text: str | None = None) -> Example:
+    return Example("vln", (*history, current), (VIEW_HISTORY,) * len(history) + (VIEW_CURRENT,), instruction,
+                   target_text)
+
+
+def ids_example(current: np.ndarray, goal: np.ndarray, target_text: str | None = None) -> Example:
+    return Example("ids", (current, goal), (VIEW_CURRENT, VIEW_GOAL), None, target_text)
+
+
+def collate(examples: Sequence[Example], words: Vocab, actions: Vocab, cfg: ModelConfig) -> dict[str, torch.Tensor]:
+    """Pad a list of examples into the model's batch tensors."""
+    b = len(examples)
+    v = max(len(e.images) for e in examples)
+    if v > cfg.max_views:
+        raise ValueError(f"{v} views in one sample, the model takes {cfg.max_views} at most")
+    images = np.zeros((b, v, cfg.image_h, cfg.image_w, 3), np.uint8)
+    view_types = np.zeros((b, v), np.int64)
+    for i, e in enumerate(examples):
+        for j, img in enumerate(e.images):
+            if img.shape != (cfg.image_h, cfg.image_w, 3):
+                raise ValueError(f"image of shape {img.shape}, the model takes {cfg.image_h}x{cfg.image_w}x3")
+            images[i, j] = img
+        view_types[i, :len(e.view_types)] = e.view_types
+    texts = [words.ids(words_of(e.instruction)) if e.instruction is not None else words.ids([IDS_TEXT])
+             for e in examples]
+    texts = [t or words.ids([UNK]) for t in texts]
+    word_ids = np.zeros((b, max(len(t) for t in texts)), np.int64)
+    for i, t in enumerate(texts):
+        word_ids[i, :len(t)] = t
+    batch: dict[str, Any] = {
+        "images": torch.from_numpy(images).permute(0, 1, 4, 2, 3).contiguous(),
+        "view_types": torch.from_numpy(view_types),
+        "num_views": torch.tensor([len(e.images) for e in examples]),
+        "words": torch.from_numpy(word_ids),
+        "num_words": torch.tensor([len(t) for t in texts]),
+        "task": torch.tensor([TASKS.index(e.task) for e in examples]),
+    }
+    if all(e.target_text is not None for e in examples):
+        bos, eos = actions.index[BOS], actions.index[EOS]
+        seqs = [actions.ids(action_tokens_of(e.target_text or ""))[:cfg.max_target_tokens - 1] + [eos]
+                for e in examples]
+        n_tok = max(len(s) for s in seqs)
+        dec_in = np.zeros((b, n_tok), np.int64)
+        dec_out = np.zeros((b, n_tok), np.int64)
+        for i, s in enumerate(seqs):
+            dec_out[i, :len(s)] = s
+            dec_in[i, :len(s)] = [bos, *s[:-1]]
+        batch["dec_in"] = torch.from_numpy(dec_in)
+        batch["dec_out"] = torch.from_numpy(dec_out)
+    return batch

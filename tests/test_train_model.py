@@ -1,0 +1,98 @@
+"""The reference model: vocabularies, the shared action space, batches and the loss."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from navida_data.grammar import SubAction, render
+from navida_data.train.model import (
+    BOS,
+    EOS,
+    IDS_TEXT,
+    PAD,
+    UNK,
+    ModelConfig,
+    NavModel,
+    action_tokens_of,
+    build_action_vocab,
+    build_word_vocab,
+    collate,
+    ids_example,
+    text_of_tokens,
+    vln_example,
+    words_of,
+)
+
+
+def test_action_tokens_round_trip():
+    for subs in ([SubAction(1, 3), SubAction(2, 2)], [SubAction(3, 1), SubAction(1, 1), SubAction(0, 1)],
+                 [SubAction(0, 1)]):
+        text = render(subs)
+        assert text_of_tokens(action_tokens_of(text)) == text
+    assert action_tokens_of("forward 75 cm, turn left 30 degree") == \
+        ["forward", "75", "cm", ",", "turn", "left", "30", "degree"]
+
+
+def test_vocabularies_are_deterministic():
+    texts = ["Walk past the red sofa, then stop.", "walk into the blue room and stop"]
+    w = build_word_vocab(texts)
+    assert w.tokens[:3] == [PAD, UNK, IDS_TEXT]
+    assert w.tokens[3:6] == ["stop", "the", "walk"]          # twice each: by count, ties by the word
+    assert build_word_vocab(list(reversed(texts))).tokens == w.tokens
+    assert words_of("Stop.") == ["stop", "."]
+    assert w.ids(["walk", "zebra"]) == [w.index["walk"], w.index[UNK]]
+    a = build_action_vocab(["turn right 60 degree"])          # a 30-degree dataset adds its amounts
+    assert a.tokens[:3] == [PAD, BOS, EOS] and "60" in a.tokens and "stop" in a.tokens
+
+
+def _examples(rng: np.random.Generator) -> list:
+    def img() -> np.ndarray:
+        return rng.integers(0, 255, (80, 96, 3), dtype=np.uint8)
+    return [vln_example([img() for _ in range(8)], img(), "walk to the red sofa", "forward 75 cm, turn left 30 degree"),
+            vln_example([img()], img(), "stop here", "stop"),
+            ids_example(img(), img(), "turn right 45 degree, forward 25 cm")]
+
+
+def test_collate_pads_and_masks_only_targets():
+    cfg = ModelConfig()
+    w = build_word_vocab(["walk to the red sofa", "stop here"])
+    a = build_action_vocab([])
+    b = collate(_examples(np.random.default_rng(0)), w, a, cfg)
+    assert b["images"].shape == (3, 9, 3, 80, 96) and b["images"].dtype == torch.uint8
+    assert b["num_views"].tolist() == [9, 2, 2] and b["task"].tolist() == [0, 0, 1]
+    assert b["view_types"][0].tolist() == [0] * 8 + [1] and b["view_types"][2, :2].tolist() == [1, 2]
+    assert b["words"][2, 0] == w.index[IDS_TEXT] and b["num_words"].tolist() == [5, 2, 1]
+    # decoder: <bos> + tokens in, tokens + <eos> out, padding (0) ignored by the loss
+    assert b["dec_in"][1, :2].tolist() == [a.index[BOS], a.index["stop"]]
+    assert b["dec_out"][1, :3].tolist() == [a.index["stop"], a.index[EOS], 0]
+    with pytest.raises(ValueError, match="model takes"):
+        collate([ids_example(np.zeros((10, 10, 3), np.uint8), np.zeros((10, 10, 3), np.uint8))], w, a, cfg)
+
+
+def test_loss_falls_on_a_fixed_batch():
+    torch.manual_seed(0)
+    cfg = ModelConfig(dim=32, word_dim=16)
+    w = build_word_vocab(["walk to the red sofa", "stop here"])
+    a = build_action_vocab([])
+    batch = collate(_examples(np.random.default_rng(1)), w, a, cfg)
+    model = NavModel(cfg, len(w), len(a))
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(40):
+        loss = model.loss(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.5 * losses[0]
+    out = model.generate(batch, a.index[BOS], a.index[EOS])
+    texts = [text_of_tokens(a.tokens[i] for i in seq) for seq in out]
+    assert texts == ["forward 75 cm, turn left 30 degree", "stop", "turn right 45 degree, forward 25 cm"]
+
+
+def test_config_validation():
+    from navida_data.errors import ConfigError
+    with pytest.raises(ConfigError):
+        ModelConfig(image_w=90)

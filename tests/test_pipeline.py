@@ -109,7 +109,8 @@ def test_every_config_field_has_a_pipeline_key():
 
     pairs = [(pl.HPACConfig, pl.ChunkSection), (pl.IDSConfig, pl.IDSSection), (pl.VLNConfig, pl.VLNSection),
              (pl.WriterConfig, pl.ShardsSection), (SyntheticConfig, pl.SyntheticIngest),
-             (NavidaConfig, pl.NavidaIngest), (StreamVLNConfig, pl.StreamVLNIngest), (VLNCEConfig, pl.VLNCEIngest)]
+             (NavidaConfig, pl.NavidaIngest), (StreamVLNConfig, pl.StreamVLNIngest), (VLNCEConfig, pl.VLNCEIngest),
+             (pl.EngineConfig, pl.EngineSection)]
     for cls, model in pairs:
         keys = set(model.model_fields)
         if "max_pixels" in keys:  # the keys max_pixels and verify_images make the field check (FrameCheck)
@@ -130,3 +131,17 @@ def test_build_validates_before_any_work(tmp_path):
     res = CliRunner().invoke(app, ["build", str(p), "--out", str(tmp_path / "out")])
     assert res.exit_code == 1 and "[vln] history: expected an integer" in str(res.exception)
     assert not (tmp_path / "out").exists()
+
+
+def test_engine_table_chooses_the_engine_of_every_stage(tmp_path):
+    from navida_data.errors import ConfigError
+    from navida_data.pipeline import load_pipeline
+
+    p = tmp_path / "p.toml"
+    p.write_text('[ingest]\nsource = "synthetic"\nepisodes = 2\n[chunk]\n[engine]\nkind = "ray"\nworkers = 3\n'
+                 'address = "127.0.0.1:6379"\n')
+    pl = load_pipeline(p)
+    assert (pl.engine.kind, pl.engine.workers, pl.engine.address) == ("ray", 3, "127.0.0.1:6379")
+    p.write_text('[ingest]\nsource = "synthetic"\n[chunk]\n[engine]\nkind = "spark"\n')
+    with pytest.raises(ConfigError, match=r"\[engine\] kind: expected one of 'local' or 'ray'|\[engine\] kind"):
+        load_pipeline(p)

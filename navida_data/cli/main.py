@@ -8,7 +8,7 @@ import sys
 import typer
 
 from navida_data import __version__
-from navida_data.cli import ingest, report, stages
+from navida_data.cli import ingest, report, stages, train
 
 app = typer.Typer(name="navida-data", help="Build NaVIDA's HPAC-chunked IDS and VLN training data.",
                   no_args_is_help=True, pretty_exceptions_enable=False, add_completion=False)
@@ -22,6 +22,10 @@ app.command("validate", epilog="Example: navida-data validate shards")(report.va
 app.command("inspect", epilog="Example: navida-data inspect shards --sample synth-s0-000000:ids:000 "
             "--out sample.png")(report.inspect)
 app.command("schemas", epilog="Example: navida-data schemas --out schemas")(report.schemas)
+app.command("train", epilog="Example: navida-data train shards --objective vln+ids --steps 200 "
+            "--out runs/ck.pt")(train.train)
+app.command("eval-nav", epilog="Example: navida-data eval-nav runs/ck.pt shards --split val_unseen")(train.eval_nav)
+app.command("eval-ids", epilog="Example: navida-data eval-ids runs/ck.pt shards --split val_unseen")(train.eval_ids)
 
 
 def _version(value: bool) -> None:

@@ -14,6 +14,7 @@ always says ``stop``. A trained model is :class:`navida_data.train.evaluate.Mode
 from __future__ import annotations
 
 import json
+import math
 import random
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -22,6 +23,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from navida_data.actions import Action
 from navida_data.grammar import (
     MAX_UNITS_PER_SUBACTION,
     RELEASE_EVAL_SEED,
@@ -90,14 +92,31 @@ class EpisodeRun:
     collisions: int
 
 
-def run_episode(episode: NavEpisode, policy: Policy, rng: random.Random, max_steps: int = MAX_STEPS) -> EpisodeRun:
-    """Drive one episode to STOP or the step limit; the predictions say what the agent did per model call."""
+RELEASE_EARLY_STOP_ROTATION = 25
+"""NaVIDA's evaluator stops an episode whose distance to the goal has not changed for more than this many steps."""
+RELEASE_EARLY_STOP_STEPS = 400
+"""... and one that has run more than this many steps."""
+
+
+def run_episode(episode: NavEpisode, policy: Policy, rng: random.Random, max_steps: int = MAX_STEPS,
+                early_stop: bool = False) -> EpisodeRun:
+    """Drive one episode to STOP or the step limit; the predictions say what the agent did per model call.
+
+    ``early_stop`` adds the release evaluator's two rules (``EARLY_STOP_ROTATION``, ``EARLY_STOP_STEPS``):
+    the agent's action is replaced by STOP once the distance to the goal has stayed the same for more
+    than 25 steps (spinning in place, walking into a wall) or after 400 steps."""
     env = NavEnv(episode, max_steps)
     policy.reset(episode)
     policy.observe(env.reset())
     pending: list[int] = []
     preds: list[dict[str, Any]] = []
+    last_d, same = math.inf, 0
     while not env.done:
+        d = env.distances[-1]
+        if d != last_d:
+            last_d, same = d, 0
+        else:
+            same += 1
         if not pending:
             text = policy.act(env.steps)
             reading = read_model_output(text, episode.units, rng)
@@ -105,6 +124,9 @@ def run_episode(episode: NavEpisode, policy: Policy, rng: random.Random, max_ste
             preds.append({"episode_id": episode.episode_id, "instruction_index": episode.instruction_index,
                           "step": env.steps, "text": text, "executed": [], "random_draws": reading.random_draws})
         a = pending.pop(0)
+        if early_stop and (same > RELEASE_EARLY_STOP_ROTATION or env.steps > RELEASE_EARLY_STOP_STEPS):
+            a = int(Action.STOP)
+            preds[-1]["early_stop"] = True
         view = env.step(a)
         preds[-1]["executed"].append(a)
         if view is not None:
@@ -113,15 +135,15 @@ def run_episode(episode: NavEpisode, policy: Policy, rng: random.Random, max_ste
 
 
 def evaluate_nav(root: Path, policy: Policy, split: str = "val_unseen", max_episodes: int | None = None,
-                 max_steps: int = MAX_STEPS, on_episode: Callable[[EpisodeRun], None] | None = None,
-                 ) -> tuple[dict[str, float], list[EpisodeRun]]:
+                 max_steps: int = MAX_STEPS, early_stop: bool = False,
+                 on_episode: Callable[[EpisodeRun], None] | None = None) -> tuple[dict[str, float], list[EpisodeRun]]:
     """Every episode of ``split`` (the first ``max_episodes``), one run of the lenient reader's generator."""
     rng = random.Random(RELEASE_EVAL_SEED)
     runs: list[EpisodeRun] = []
     for i, ep in enumerate(iter_episodes(root, split)):
         if max_episodes is not None and i >= max_episodes:
             break
-        run = run_episode(ep, policy, rng, max_steps)
+        run = run_episode(ep, policy, rng, max_steps, early_stop)
         runs.append(run)
         if on_episode:
             on_episode(run)

@@ -10,7 +10,8 @@ own units), STOP ends the episode. Collision: a forward step whose end point (a 
 ``AGENT_RADIUS_M``) overlaps a wall or a landmark is not taken; the agent stays where it is, as
 VLN-CE's simulator without sliding. The episode also ends after ``max_steps`` atomic actions (500,
 VLN-CE's limit). Distances to the goal are geodesic on the floor plan's free cells (8-connected, on
-the 0.25 m grid), as VLN-CE's ``DistanceToGoal`` measures them on the navmesh.
+the 0.25 m grid, plus the straight line to the nearest such cell's centre), as VLN-CE's
+``DistanceToGoal`` measures them on the navmesh.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from navida_data.world.planner import geodesic
 
 MAX_STEPS = 500
 AGENT_RADIUS_M = 0.1
+VIEW_CACHE = 512
 
 
 @dataclass(frozen=True)
@@ -96,6 +98,7 @@ class NavEnv:
         self.plan, _walkable, self.renderer = load_scene(episode.scene_id)
         gx, _, gz = episode.goal
         self._goal_field = geodesic(self.plan.grid == 0, (int(gz // CELL_M), int(gx // CELL_M)))
+        self._views: dict[tuple[float, float, float], bytes] = {}
         self.reset()
 
     def reset(self) -> bytes:
@@ -115,18 +118,33 @@ class NavEnv:
         return (self.pose.x, self.pose.y, self.pose.z)
 
     def observe(self) -> bytes:
-        """The current view, rendered and encoded exactly as ingest stores frames (JPEG bytes)."""
-        return self.renderer.render_jpeg(self.pose)
+        """The current view, rendered and encoded exactly as ingest stores frames (JPEG bytes); a pose seen
+        before in this episode (a collision, turning back) reuses its view."""
+        key = (self.pose.x, self.pose.z, self.pose.yaw)
+        view = self._views.get(key)
+        if view is None:
+            if len(self._views) >= VIEW_CACHE:
+                self._views.pop(next(iter(self._views)))
+            view = self._views[key] = self.renderer.render_jpeg(self.pose)
+        return view
 
     def distance_to_goal(self) -> float:
-        """Geodesic distance (m) from the agent's cell to the goal's cell; Euclidean if the goal is unreachable."""
-        r, c = int(self.pose.z // CELL_M), int(self.pose.x // CELL_M)
+        """Geodesic distance (m) to the goal: over the free cells around the agent (3x3), the cell's
+        geodesic distance to the goal's cell plus the straight line from the agent to that cell's centre
+        (so it changes with every move); Euclidean if no such cell reaches the goal."""
+        x, z = self.pose.x, self.pose.z
+        r0, c0 = int(z // CELL_M), int(x // CELL_M)
         rows, cols = self._goal_field.shape
-        d = self._goal_field[r, c] if 0 <= r < rows and 0 <= c < cols else np.inf
-        if not np.isfinite(d):
+        best = math.inf
+        for r in range(max(r0 - 1, 0), min(r0 + 2, rows)):
+            for c in range(max(c0 - 1, 0), min(c0 + 2, cols)):
+                f = self._goal_field[r, c]
+                if np.isfinite(f):
+                    best = min(best, f * CELL_M + math.hypot(x - (c + 0.5) * CELL_M, z - (r + 0.5) * CELL_M))
+        if not math.isfinite(best):
             gx, _, gz = self.episode.goal
-            return math.hypot(self.pose.x - gx, self.pose.z - gz)
-        return float(d * CELL_M)
+            return math.hypot(x - gx, z - gz)
+        return float(best)
 
     def _blocked(self, x: float, z: float) -> bool:
         grid = self.plan.grid

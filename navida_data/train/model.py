@@ -26,7 +26,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from navida_data.errors import ConfigError
+from navida_data.train.config import ModelConfig
 
 PAD, UNK, BOS, EOS = "<pad>", "<unk>", "<bos>", "<eos>"
 IDS_TEXT = "<ids>"
@@ -34,26 +34,6 @@ TASKS = ("vln", "ids")
 VIEW_HISTORY, VIEW_CURRENT, VIEW_GOAL = 0, 1, 2
 _WORD = re.compile(r"[a-z]+|\d+|[^\sa-z\d]")
 _ACTION_TOKEN = re.compile(r"[a-z]+|\d+|,")
-
-
-@dataclass(frozen=True)
-class ModelConfig:
-    """image_w x image_h: the model's input size (pixels); dim: width of every hidden state;
-    word_dim: embedding size of words and action tokens; max_views: views per sample at most
-    (8 history + current); max_target_tokens: decoding length limit, ``<eos>`` included."""
-
-    image_w: int = 96
-    image_h: int = 80
-    dim: int = 128
-    word_dim: int = 64
-    max_views: int = 9
-    max_target_tokens: int = 16
-
-    def __post_init__(self) -> None:
-        if self.image_w < 16 or self.image_h < 16 or self.image_w % 16 or self.image_h % 16:
-            raise ConfigError(f"image size must be multiples of 16 (>= 16), got {self.image_w}x{self.image_h}")
-        if min(self.dim, self.word_dim, self.max_views, self.max_target_tokens) < 1:
-            raise ConfigError("model sizes must be positive")
 
 
 def words_of(text: str) -> list[str]:

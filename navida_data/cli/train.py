@@ -1,0 +1,142 @@
+"""``train``, ``eval-nav`` and ``eval-ids``: the small reference model on a dataset's shards."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from navida_data.cli.options import DatasetDir
+from navida_data.cli.render import console, kv_table
+from navida_data.shards import write_bytes_atomic
+from navida_data.train.config import Objective
+
+Checkpoint = Annotated[Path, typer.Argument(help="Checkpoint written by `navida-data train`.", show_default=False)]
+Split = Annotated[str, typer.Option("--split", help="Split to evaluate on (its scenes were never trained on).")]
+
+
+def _progress(desc: str, loss: bool = False) -> Progress:
+    cols = [TextColumn(f"[bold]{desc}"), BarColumn(), MofNCompleteColumn()]
+    if loss:
+        cols.append(TextColumn("loss {task.fields[loss]}"))
+    return Progress(*cols, TimeElapsedColumn(), TimeRemainingColumn(), console=console,
+                    disable=os.environ.get("NAVIDA_NO_PROGRESS") == "1")
+
+
+def train(
+    dataset: DatasetDir,
+    out: Annotated[Path, typer.Option("--out", "-o", help="Checkpoint file to write (and resume from).",
+                                      show_default=False)],
+    objective: Annotated[Objective, typer.Option("--objective", help="L_VLN alone, or L_VLN + L_IDS.")]
+    = Objective.vln_ids,
+    steps: Annotated[int, typer.Option("--steps", help="Optimiser steps in all.")] = 200,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the weights and the batches.")] = 0,
+    ids_ratio: Annotated[float, typer.Option("--ids-ratio", help="Share of IDS triplets in a vln+ids batch.")] = 0.5,
+    batch_size: Annotated[int, typer.Option("--batch-size", help="Samples per step.")] = 16,
+    lr: Annotated[float, typer.Option("--lr", help="Adam learning rate.")] = 1e-3,
+    checkpoint_every: Annotated[int, typer.Option("--checkpoint-every", help="Steps between checkpoints.")] = 50,
+    train_episodes: Annotated[int | None, typer.Option("--train-episodes", show_default=False,
+                                                       help="Train on the first N training episodes only.")] = None,
+) -> None:
+    """Train the reference model (CPU, deterministic for a seed); run it again to resume after a kill."""
+    from navida_data.train.config import TrainConfig
+    from navida_data.train.trainer import train as run_train
+
+    cfg = TrainConfig(objective=objective, steps=steps, batch_size=batch_size, ids_ratio=ids_ratio, lr=lr,
+                      seed=seed, checkpoint_every=checkpoint_every, train_episodes=train_episodes)
+    with _progress(f"train {objective.value}", loss=True) as bar:
+        task = bar.add_task("train", total=steps, loss="-")
+        ck = run_train(dataset, out, cfg,
+                       on_start=lambda s: bar.update(task, completed=s),
+                       on_step=lambda s, loss: bar.update(task, completed=s, loss=f"{loss:.3f}"),
+                       log=console.print)
+    first = sum(ck.losses[:10]) / max(1, len(ck.losses[:10]))
+    last = sum(ck.losses[-10:]) / max(1, len(ck.losses[-10:]))
+    console.print(kv_table(f"train → {out}", {
+        "objective": cfg.objective.value, "steps": ck.step, "training episodes": len(ck.episodes),
+        "image size": f"{cfg.model.image_w}x{cfg.model.image_h}", "loss (first 10 steps)": f"{first:.4f}",
+        "loss (last 10 steps)": f"{last:.4f}", "train seconds": f"{ck.seconds:.1f}"}))
+
+
+def _default(ckpt: Path, split: str, kind: str, ext: str) -> Path:
+    return ckpt.with_name(f"{ckpt.name}.{split}.{kind}.{ext}")
+
+
+def eval_nav(
+    ckpt: Checkpoint,
+    dataset: DatasetDir,
+    split: Split = "val_unseen",
+    max_episodes: Annotated[int | None, typer.Option("--max-episodes", show_default=False,
+                                                     help="Evaluate the first N episodes only.")] = None,
+    max_steps: Annotated[int, typer.Option("--max-steps", help="Atomic actions per episode at most.")] = 500,
+    release_early_stop: Annotated[bool, typer.Option(
+        "--release-early-stop", help="Also NaVIDA's evaluator's rules: STOP after 25 steps with the same distance "
+        "to the goal, or after 400 steps.")] = False,
+    predictions: Annotated[Path | None, typer.Option(
+        "--predictions", show_default=False, help="JSONL of what the agent did (default CKPT.SPLIT.nav.jsonl).")]
+    = None,
+) -> None:
+    """Drive the model in the synthetic world's unseen scenes; report NE, SR, OSR, SPL and nDTW."""
+    from navida_data.train.agent import count_episodes, evaluate_nav, nav_prediction_rows, write_jsonl
+    from navida_data.train.evaluate import ModelPolicy
+    from navida_data.train.trainer import load_checkpoint
+
+    ck = load_checkpoint(ckpt)
+    total = count_episodes(dataset, split)
+    if max_episodes is not None:
+        total = min(total, max_episodes)
+    with _progress(f"eval-nav {split}") as bar:
+        task = bar.add_task("episodes", total=total)
+        summary, runs = evaluate_nav(dataset, ModelPolicy(ck), split, max_episodes, max_steps, release_early_stop,
+                                     on_episode=lambda _r: bar.advance(task))
+    pred_path = predictions or _default(ckpt, split, "nav", "jsonl")
+    write_jsonl(pred_path, nav_prediction_rows(runs))
+    result = {"checkpoint": str(ckpt), "dataset": str(dataset), "split": split, "max_steps": max_steps,
+              "release_early_stop": release_early_stop,
+              **summary, "per_episode": [r.metrics.to_dict() for r in runs]}
+    json_path = _default(ckpt, split, "nav", "json")
+    write_bytes_atomic(json_path, (json.dumps(result, indent=1) + "\n").encode())
+    console.print(kv_table(f"eval-nav {ckpt} on {dataset} ({split})", {
+        "episodes": int(summary["episodes"]), "NE (m)": f"{summary['ne']:.2f}",
+        "SR (%)": f"{100 * summary['success']:.1f}", "OSR (%)": f"{100 * summary['oracle_success']:.1f}",
+        "SPL (%)": f"{100 * summary['spl']:.1f}", "nDTW (%)": f"{100 * summary['ndtw']:.1f}",
+        "steps per episode": f"{summary['steps']:.1f}", "collisions per episode": f"{summary['collisions']:.1f}",
+        "predictions": str(pred_path), "metrics": str(json_path)}))
+
+
+def eval_ids(
+    ckpt: Checkpoint,
+    dataset: DatasetDir,
+    split: Split = "val_unseen",
+    max_samples: Annotated[int | None, typer.Option("--max-samples", show_default=False,
+                                                    help="Score the first N triplets only.")] = None,
+    predictions: Annotated[Path | None, typer.Option(
+        "--predictions", show_default=False, help="JSONL of the predicted chunks (default CKPT.SPLIT.ids.jsonl).")]
+    = None,
+) -> None:
+    """Predict the chunk of every IDS triplet of a split; report the IDS score and the unparseable share."""
+    from navida_data.reader import Reader
+    from navida_data.train.agent import write_jsonl
+    from navida_data.train.evaluate import evaluate_ids
+    from navida_data.train.trainer import load_checkpoint
+
+    ck = load_checkpoint(ckpt)
+    with _progress(f"eval-ids {split}") as bar:
+        total = sum(1 for r in Reader(dataset).iter_samples("ids", images=False, columns=["split"])
+                    if r["split"] == split)
+        task = bar.add_task("triplets", total=min(total, max_samples) if max_samples else total)
+        summary, results = evaluate_ids(dataset, ck, split, max_samples, on_batch=lambda n: bar.advance(task, n))
+    pred_path = predictions or _default(ckpt, split, "ids", "jsonl")
+    write_jsonl(pred_path, [r.to_dict() for r in results])
+    json_path = _default(ckpt, split, "ids", "json")
+    write_bytes_atomic(json_path, (json.dumps({"checkpoint": str(ckpt), "dataset": str(dataset), "split": split,
+                                               **summary}, indent=1) + "\n").encode())
+    console.print(kv_table(f"eval-ids {ckpt} on {dataset} ({split})", {
+        "triplets": int(summary["samples"]), "IDS score": f"{summary['ids_score']:.4f}",
+        "unparseable (%)": f"{100 * summary['unparseable']:.1f}",
+        "exact chunk (%)": f"{100 * summary['exact']:.1f}",
+        "predictions": str(pred_path), "metrics": str(json_path)}))

@@ -1,0 +1,70 @@
+"""``train``, ``eval-nav`` and ``eval-ids`` from the command line, and a real kill in the middle of training."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import torch
+from typer.testing import CliRunner
+
+from navida_data.cli.main import app
+from navida_data.train.config import Objective, TrainConfig
+from navida_data.train.trainer import load_checkpoint, train
+
+runner = CliRunner()
+
+
+def test_train_then_evaluate(synth_val_dataset, tmp_path):
+    ck = tmp_path / "ck.pt"
+    r = runner.invoke(app, ["train", str(synth_val_dataset), "--objective", "vln+ids", "--steps", "3",
+                            "--batch-size", "2", "--out", str(ck)])
+    assert r.exit_code == 0, r.output
+    assert "loss (last 10 steps)" in r.output and ck.exists()
+    r = runner.invoke(app, ["eval-nav", str(ck), str(synth_val_dataset), "--split", "val_unseen",
+                            "--max-episodes", "1", "--max-steps", "10"])
+    assert r.exit_code == 0, r.output
+    assert "nDTW" in r.output and "SPL" in r.output
+    rows = [json.loads(x) for x in (tmp_path / "ck.pt.val_unseen.nav.jsonl").read_text().splitlines()]
+    assert rows and {"episode_id", "step", "text", "executed"} <= set(rows[0])
+    metrics = json.loads((tmp_path / "ck.pt.val_unseen.nav.json").read_text())
+    assert metrics["episodes"] == 1 and len(metrics["per_episode"]) == 1
+    r = runner.invoke(app, ["eval-ids", str(ck), str(synth_val_dataset), "--max-samples", "5"])
+    assert r.exit_code == 0, r.output
+    assert "IDS score" in r.output and "unparseable" in r.output
+    assert len((tmp_path / "ck.pt.val_unseen.ids.jsonl").read_text().splitlines()) == 5
+
+
+def test_cli_errors_are_one_line(synth_val_dataset, tmp_path):
+    bad = tmp_path / "x.pt"
+    bad.write_text("not a checkpoint")
+    env = {**os.environ, "NAVIDA_NO_PROGRESS": "1"}
+    p = subprocess.run([sys.executable, "-m", "navida_data", "eval-nav", str(bad), str(synth_val_dataset)],
+                       capture_output=True, text=True, env=env, timeout=120)
+    assert p.returncode == 1 and p.stderr.count("\n") == 1 and "not a navida-data checkpoint" in p.stderr
+
+
+def test_a_killed_run_resumes_to_the_same_weights(synth_val_dataset, tmp_path):
+    ck = tmp_path / "ck.pt"
+    args = [sys.executable, "-m", "navida_data", "train", str(synth_val_dataset), "--objective", "vln+ids",
+            "--steps", "40", "--batch-size", "2", "--checkpoint-every", "1", "--out", str(ck)]
+    env = {**os.environ, "NAVIDA_NO_PROGRESS": "1"}
+    proc = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while not ck.exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    killed_at = load_checkpoint(ck).step
+    p = subprocess.run(args, env=env, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert killed_at < 40 and f"resuming {ck} at step {killed_at}" in " ".join(p.stdout.split())
+    cfg = TrainConfig(objective=Objective.vln_ids, steps=40, batch_size=2, checkpoint_every=40)
+    full = train(synth_val_dataset, tmp_path / "full.pt", cfg).model.state_dict()
+    resumed = load_checkpoint(ck)
+    assert resumed.step == 40
+    assert all(torch.equal(full[k], v) for k, v in resumed.model.state_dict().items())

@@ -19,6 +19,7 @@ for episodes in 100 220; do
   done
 done
 run() {
+  set -e
   read -r episodes objective seed <<<"$1"
   name="${objective/+/_}-e${episodes}-s${seed}"
   ck="$OUT/$name.pt"

@@ -38,7 +38,7 @@ def main(out: Path) -> None:
         for _, kind, key, scale in COLUMNS:
             vals = [r[kind][key] * scale for r in runs]
             sd = statistics.stdev(vals) if len(vals) > 1 else 0.0
-            digits = 2 if scale == 1 else 1
+            digits = 3 if key == "ids_score" else 2 if scale == 1 else 1
             cells.append(f"{statistics.mean(vals):.{digits}f} ± {sd:.{digits}f}")
         print(f"| {episodes} | {obj} | {len(runs)} | " + " | ".join(cells) + " |")
 

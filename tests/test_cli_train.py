@@ -26,13 +26,14 @@ def test_train_then_evaluate(synth_val_dataset, tmp_path):
     assert r.exit_code == 0, r.output
     assert "loss (last 10 steps)" in r.output and ck.exists()
     r = runner.invoke(app, ["eval-nav", str(ck), str(synth_val_dataset), "--split", "val_unseen",
-                            "--max-episodes", "1", "--max-steps", "10"])
+                            "--max-episodes", "1", "--max-steps", "10", "--plots", str(tmp_path / "plots")])
     assert r.exit_code == 0, r.output
     assert "nDTW" in r.output and "SPL" in r.output
     rows = [json.loads(x) for x in (tmp_path / "ck.pt.val_unseen.nav.jsonl").read_text().splitlines()]
     assert rows and {"episode_id", "step", "text", "executed"} <= set(rows[0])
     metrics = json.loads((tmp_path / "ck.pt.val_unseen.nav.json").read_text())
     assert metrics["episodes"] == 1 and len(metrics["per_episode"]) == 1
+    assert [p.name for p in (tmp_path / "plots").iterdir()] == ["synth-s0-000004-00.png"]
     r = runner.invoke(app, ["eval-ids", str(ck), str(synth_val_dataset), "--max-samples", "5"])
     assert r.exit_code == 0, r.output
     assert "IDS score" in r.output and "unparseable" in r.output

@@ -66,6 +66,12 @@ def _default(ckpt: Path, split: str, kind: str, ext: str) -> Path:
     return ckpt.with_name(f"{ckpt.name}.{split}.{kind}.{ext}")
 
 
+def _metrics_path(predictions: Path) -> Path:
+    """The metrics JSON beside a predictions file: P.jsonl -> P.json."""
+    name = predictions.name[:-len(".jsonl")] if predictions.name.endswith(".jsonl") else predictions.name
+    return predictions.with_name(name + ".json")
+
+
 def eval_nav(
     ckpt: Checkpoint,
     dataset: DatasetDir,
@@ -73,11 +79,15 @@ def eval_nav(
     max_episodes: Annotated[int | None, typer.Option("--max-episodes", show_default=False,
                                                      help="Evaluate the first N episodes only.")] = None,
     max_steps: Annotated[int, typer.Option("--max-steps", help="Atomic actions per episode at most.")] = 500,
+    plots: Annotated[Path | None, typer.Option(
+        "--plots", show_default=False, help="Also draw each episode's path over its floor plan: DIR/EPISODE.png.")]
+    = None,
     release_early_stop: Annotated[bool, typer.Option(
         "--release-early-stop", help="Also NaVIDA's evaluator's rules: STOP after 25 steps with the same distance "
         "to the goal, or after 400 steps.")] = False,
     predictions: Annotated[Path | None, typer.Option(
-        "--predictions", show_default=False, help="JSONL of what the agent did (default CKPT.SPLIT.nav.jsonl).")]
+        "--predictions", show_default=False, help="JSONL of what the agent did (default CKPT.SPLIT.nav.jsonl; "
+        "metrics beside it, .json).")]
     = None,
 ) -> None:
     """Drive the model in the synthetic world's unseen scenes; report NE, SR, OSR, SPL and nDTW."""
@@ -95,10 +105,20 @@ def eval_nav(
                                      on_episode=lambda _r: bar.advance(task))
     pred_path = predictions or _default(ckpt, split, "nav", "jsonl")
     write_jsonl(pred_path, nav_prediction_rows(runs))
+    if plots is not None:
+        from navida_data.train.env import iter_episodes
+        from navida_data.train.plot import draw_episode
+
+        by_key = {r.metrics.episode_id: r for r in runs}
+        for ep in iter_episodes(dataset, split):
+            run = by_key.get(ep.key)
+            if run is not None:
+                executed = [a for p in run.predictions for a in p["executed"]]
+                draw_episode(ep, executed, plots / f"{ep.key.replace(':', '-')}.png")
     result = {"checkpoint": str(ckpt), "dataset": str(dataset), "split": split, "max_steps": max_steps,
               "release_early_stop": release_early_stop,
               **summary, "per_episode": [r.metrics.to_dict() for r in runs]}
-    json_path = _default(ckpt, split, "nav", "json")
+    json_path = _metrics_path(pred_path)
     write_bytes_atomic(json_path, (json.dumps(result, indent=1) + "\n").encode())
     console.print(kv_table(f"eval-nav {ckpt} on {dataset} ({split})", {
         "episodes": int(summary["episodes"]), "NE (m)": f"{summary['ne']:.2f}",
@@ -115,7 +135,8 @@ def eval_ids(
     max_samples: Annotated[int | None, typer.Option("--max-samples", show_default=False,
                                                     help="Score the first N triplets only.")] = None,
     predictions: Annotated[Path | None, typer.Option(
-        "--predictions", show_default=False, help="JSONL of the predicted chunks (default CKPT.SPLIT.ids.jsonl).")]
+        "--predictions", show_default=False, help="JSONL of the predicted chunks (default CKPT.SPLIT.ids.jsonl; "
+        "metrics beside it, .json).")]
     = None,
 ) -> None:
     """Predict the chunk of every IDS triplet of a split; report the IDS score and the unparseable share."""
@@ -132,7 +153,7 @@ def eval_ids(
         summary, results = evaluate_ids(dataset, ck, split, max_samples, on_batch=lambda n: bar.advance(task, n))
     pred_path = predictions or _default(ckpt, split, "ids", "jsonl")
     write_jsonl(pred_path, [r.to_dict() for r in results])
-    json_path = _default(ckpt, split, "ids", "json")
+    json_path = _metrics_path(pred_path)
     write_bytes_atomic(json_path, (json.dumps({"checkpoint": str(ckpt), "dataset": str(dataset), "split": split,
                                                **summary}, indent=1) + "\n").encode())
     console.print(kv_table(f"eval-ids {ckpt} on {dataset} ({split})", {

@@ -5,6 +5,11 @@ The samples of one split (``train`` by default) are read with :class:`navida_dat
 each frame is held once however many samples use it. A batch is a pure function of
 ``(seed, step)``: the step's own generator draws its sample indices, so a run resumed at step ``s``
 sees exactly the batches an uninterrupted run sees, with no sampler state to save.
+
+Why not :class:`navida_data.train.loader.NavidaDataset`: that streaming loader is built for epochs over
+datasets larger than memory (shards dealt to workers, a shuffle buffer); the reference model trains on
+one split of a small synthetic build, on a subset of its episodes (``--train-episodes``), and resumes
+mid-epoch to identical weights, which random access by step gives for free.
 """
 
 from __future__ import annotations

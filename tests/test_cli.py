@@ -130,3 +130,18 @@ def test_broken_annotation_file_is_one_line(tmp_path):
                           "--root", str(tmp_path), "--out", str(tmp_path / "o")], capture_output=True, text=True)
     assert res.returncode == 1 and "Traceback" not in res.stderr
     assert f"{ann}: invalid JSON at line 1" in res.stderr
+
+
+def test_ingest_subcommands_share_the_common_options():
+    import typer
+
+    from navida_data.cli import ingest
+
+    group = typer.main.get_command(ingest.app)
+    commands = group.commands  # type: ignore[attr-defined]
+    assert set(commands) >= {"synthetic", "navida", "streamvln", "vlnce"}
+    for name, cmd in commands.items():
+        opts = {o for p in cmd.params for o in p.opts}
+        assert {"--out", "--workers", "--shard-episodes", "--strict", "--max-reject-fraction",
+                "--overwrite"} <= opts, name
+        assert ("--max-pixels" in opts) == (name != "synthetic"), name

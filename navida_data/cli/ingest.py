@@ -1,9 +1,19 @@
-"""``navida-data ingest <source>``: one subcommand per input format."""
+"""``navida-data ingest <source>``: one subcommand per input format.
+
+The options every ``ingest`` subcommand shares (``--out``, ``--workers``, ``--shard-episodes``,
+``--strict``, ``--max-reject-fraction``, ``--overwrite`` and, for sources with image files,
+``--max-pixels`` / ``--verify-images``) are declared once in :data:`COMMON` and added to each
+subcommand by :func:`command`; the subcommand receives them as one :class:`Common`.
+"""
 
 from __future__ import annotations
 
+import functools
+import inspect
+from collections.abc import Callable
+from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -15,6 +25,77 @@ from navida_data.sources.frames import FrameCheck
 
 app = typer.Typer(help="Turn trajectories into a dataset directory (trajectories + frames).",
                   no_args_is_help=True)
+
+MaxPixels = Annotated[int, typer.Option("--max-pixels", help="Refuse images whose header declares more pixels.")]
+VerifyImages = Annotated[bool, typer.Option("--verify-images/--no-verify-images",
+                                            help="Fully decode every image to catch truncated files.")]
+
+
+@dataclass(frozen=True)
+class Common:
+    """The options shared by every ``ingest`` subcommand."""
+
+    out: Path
+    workers: int = 0
+    shard_episodes: int = 10_000
+    strict: bool = False
+    max_reject_fraction: float = 0.01
+    overwrite: bool = False
+    max_pixels: int = DEFAULT_MAX_PIXELS
+    verify_images: bool = True
+
+    def ingest_config(self) -> IngestConfig:
+        return IngestConfig(workers=self.workers, max_episodes=self.shard_episodes, strict=self.strict,
+                            max_reject_fraction=self.max_reject_fraction)
+
+    @property
+    def check(self) -> FrameCheck:
+        return FrameCheck(self.max_pixels, self.verify_images)
+
+    def run(self, source: Source) -> IngestResult | None:
+        return run_and_report(source, self.out, self.ingest_config(), self.overwrite)
+
+
+COMMON: dict[str, Any] = {
+    "out": OutDir, "workers": Workers, "shard_episodes": MaxEpisodes, "strict": Strict,
+    "max_reject_fraction": MaxRejectFraction, "overwrite": Overwrite, "max_pixels": MaxPixels,
+    "verify_images": VerifyImages,
+}
+"""Annotation of each shared option (the defaults are :class:`Common`'s)."""
+IMAGE_OPTIONS = ("max_pixels", "verify_images")
+
+
+def command(name: str, epilog: str, images: bool = True) -> Callable[[Callable[..., None]], Callable[..., None]]:
+    """Register ``fn(common: Common, ...)`` as ``ingest NAME`` with the shared options added to its own.
+
+    ``images=False`` leaves out the options about image files (for generated sources).
+    """
+    defaults = {f.name: f.default for f in fields(Common)}
+    shared = [n for n in COMMON if images or n not in IMAGE_OPTIONS]
+
+    def deco(fn: Callable[..., None]) -> Callable[..., None]:
+        sig = inspect.signature(fn, eval_str=True)
+        own = [p for p in sig.parameters.values() if p.name != "common"]
+        clash = {p.name for p in own} & set(shared)
+        assert not clash, f"ingest {name}: {clash} are shared options"
+        params = [inspect.Parameter(n, inspect.Parameter.KEYWORD_ONLY, annotation=COMMON[n],
+                                    default=inspect.Parameter.empty if n == "out" else defaults[n]) for n in shared]
+        # required options first (Python's rule for the signature), then the command's own, then the shared ones
+        kw_only = [p.replace(kind=inspect.Parameter.KEYWORD_ONLY) for p in own]
+        required = [p for p in kw_only if p.default is inspect.Parameter.empty]
+        optional = [p for p in kw_only if p.default is not inspect.Parameter.empty]
+
+        @functools.wraps(fn)
+        def wrapper(**kw: Any) -> None:
+            common = Common(**{n: kw.pop(n) for n in shared})
+            fn(common, **kw)
+
+        wrapper.__signature__ = sig.replace(parameters=required + params[:1] + optional + params[1:])  # type: ignore[attr-defined]
+        wrapper.__annotations__ = {p.name: p.annotation for p in required + params + optional}
+        app.command(name, epilog=epilog)(wrapper)
+        return fn
+
+    return deco
 
 
 def run_and_report(source: Source, out: Path, cfg: IngestConfig, overwrite: bool) -> IngestResult | None:
@@ -46,87 +127,61 @@ def _print(stage: dict, out: Path, resumed: int = 0) -> None:  # type: ignore[ty
         console.print(kv_table(f"rejected input episodes by reason (details in {out / 'rejects.jsonl'})", kinds))
 
 
-@app.command("synthetic", epilog="Example: navida-data ingest synthetic --episodes 200 --seed 0 --out data/synth")
+@command("synthetic", "Example: navida-data ingest synthetic --episodes 200 --seed 0 --out data/synth", images=False)
 def synthetic(
-    out: OutDir,
+    common: Common,
     episodes: Annotated[int, typer.Option(help="Episodes to generate.")] = 200,
     seed: Seed = 0,
     episodes_per_scene: Annotated[int, typer.Option(help="Episodes per procedural floor plan.")] = 10,
     instructions: Annotated[int, typer.Option(help="Instructions per episode.")] = 1,
-    shard_episodes: MaxEpisodes = 10_000,
-    workers: Workers = 0,
-    overwrite: Overwrite = False,
 ) -> None:
     """Render episodes in the embedded synthetic world (procedural floor plans, raycast RGB)."""
     from navida_data.sources.synthetic import SyntheticConfig, SyntheticSource
 
-    src = SyntheticSource(SyntheticConfig(episodes=episodes, seed=seed, episodes_per_scene=episodes_per_scene,
-                                          instructions_per_episode=instructions))
-    run_and_report(src, out, IngestConfig(workers=workers, max_episodes=shard_episodes), overwrite)
+    common.run(SyntheticSource(SyntheticConfig(episodes=episodes, seed=seed, episodes_per_scene=episodes_per_scene,
+                                               instructions_per_episode=instructions)))
 
 
-MaxPixels = Annotated[int, typer.Option("--max-pixels", help="Refuse images whose header declares more pixels.")]
-VerifyImages = Annotated[bool, typer.Option("--verify-images/--no-verify-images",
-                                            help="Fully decode every image to catch truncated files.")]
-
-
-def _ingest_cfg(workers: int, shard_episodes: int, strict: bool, max_reject_fraction: float) -> IngestConfig:
-    return IngestConfig(workers=workers, max_episodes=shard_episodes, strict=strict,
-                        max_reject_fraction=max_reject_fraction)
-
-
-@app.command("navida", epilog="Example: navida-data ingest navida --annotations r2r.jsonl --images images/r2r "
-             "--out data/r2r --dataset-name r2r")
+@command("navida", "Example: navida-data ingest navida --annotations r2r.jsonl --images images/r2r "
+         "--out data/r2r --dataset-name r2r")
 def navida(
+    common: Common,
     annotations: Annotated[Path, typer.Option(help="JSON Lines of {episode_id, video_id, instruction, actions}.")],
     images: Annotated[Path, typer.Option(help="Directory of <video_id>/frame_<step>.jpg.")],
-    out: OutDir,
     dataset_name: Annotated[str, typer.Option(help="Name recorded as the source (navida/<name>).")] = "r2r",
-    max_pixels: MaxPixels = DEFAULT_MAX_PIXELS, verify_images: VerifyImages = True,
-    strict: Strict = False, max_reject_fraction: MaxRejectFraction = 0.01,
-    shard_episodes: MaxEpisodes = 10_000, workers: Workers = 0, overwrite: Overwrite = False,
 ) -> None:
     """Ingest NaVIDA's release layout (JSONL annotations + per-video frame folders)."""
     from navida_data.sources.navida import NavidaConfig, NavidaSource
 
-    src = NavidaSource(NavidaConfig(annotations, images, dataset_name, FrameCheck(max_pixels, verify_images)))
-    run_and_report(src, out, _ingest_cfg(workers, shard_episodes, strict, max_reject_fraction), overwrite)
+    common.run(NavidaSource(NavidaConfig(annotations, images, dataset_name, common.check)))
 
 
-@app.command("streamvln", epilog="Example: navida-data ingest streamvln --annotations annotations.json "
-             "--root data/trajectory_data/R2R --out data/streamvln-r2r")
+@command("streamvln", "Example: navida-data ingest streamvln --annotations annotations.json "
+         "--root data/trajectory_data/R2R --out data/streamvln-r2r")
 def streamvln(
+    common: Common,
     annotations: Annotated[Path, typer.Option(help="annotations.json: [{id, video, instructions, actions}].")],
     root: Annotated[Path, typer.Option(help="Directory holding <video>/rgb/<n>.jpg.")],
-    out: OutDir,
-    max_pixels: MaxPixels = DEFAULT_MAX_PIXELS, verify_images: VerifyImages = True,
-    strict: Strict = False, max_reject_fraction: MaxRejectFraction = 0.01,
-    shard_episodes: MaxEpisodes = 10_000, workers: Workers = 0, overwrite: Overwrite = False,
 ) -> None:
     """Ingest StreamVLN's layout (the -1 placeholder, STOP appended, one sample per instruction)."""
     from navida_data.sources.streamvln import StreamVLNConfig, StreamVLNSource
 
-    src = StreamVLNSource(StreamVLNConfig(annotations, root, FrameCheck(max_pixels, verify_images)))
-    run_and_report(src, out, _ingest_cfg(workers, shard_episodes, strict, max_reject_fraction), overwrite)
+    common.run(StreamVLNSource(StreamVLNConfig(annotations, root, common.check)))
 
 
-@app.command("vlnce", epilog="Example: navida-data ingest vlnce --episodes val_seen.json.gz "
-             "--gt val_seen_gt.json.gz --out data/r2r-val-seen")
+@command("vlnce", "Example: navida-data ingest vlnce --episodes val_seen.json.gz --gt val_seen_gt.json.gz "
+         "--out data/r2r-val-seen")
 def vlnce(
+    common: Common,
     episodes: Annotated[Path, typer.Option(help="SPLIT.json.gz of R2R-CE or RxR-CE.")],
     gt: Annotated[Path, typer.Option(help="SPLIT_gt.json.gz (actions, forward_steps, locations).")],
-    out: OutDir,
     frames: Annotated[Path | None, typer.Option(help="Frames: <episode_id>/frame_<k>.jpg or JanusVLN's "
                                                 "<episode_id>/step_<kkkk>_<action>.png.")] = None,
     languages: Annotated[str, typer.Option(help="RxR languages to keep, comma-separated.")] = "en-US,en-IN",
     turn_deg: Annotated[float, typer.Option(help="Degrees per TURN action in the gt.")] = 15.0,
-    max_pixels: MaxPixels = DEFAULT_MAX_PIXELS, verify_images: VerifyImages = True,
-    strict: Strict = False, max_reject_fraction: MaxRejectFraction = 0.01,
-    shard_episodes: MaxEpisodes = 10_000, workers: Workers = 0, overwrite: Overwrite = False,
 ) -> None:
     """Ingest VLN-CE episodes and ground truth; poses from the start pose rolled out through the actions."""
     from navida_data.sources.vlnce import VLNCEConfig, VLNCESource
 
     langs = tuple(x.strip() for x in languages.split(",") if x.strip())
-    src = VLNCESource(VLNCEConfig(episodes, gt, frames, langs, turn_deg, check=FrameCheck(max_pixels, verify_images)))
-    run_and_report(src, out, _ingest_cfg(workers, shard_episodes, strict, max_reject_fraction), overwrite)
+    common.run(VLNCESource(VLNCEConfig(episodes, gt, frames, langs, turn_deg, check=common.check)))

@@ -14,9 +14,10 @@ adds to ``yaw``). Discretisation has two steps:
    when there is none (the end of the translation), the target heading is the recorded heading of
    the last pose. When the bearing to the target is more than half a turn unit off the agent's
    heading it turns by one unit towards it (TURN_LEFT / TURN_RIGHT) and re-anchors on the track
-   point, among those still at its place, whose recorded heading is closest to its own; otherwise it moves forward
-   by ``forward_m`` and re-anchors on the track point nearest to its new position (searching
-   forward only). When the target heading is the final one and within half a unit, it emits STOP.
+   point, among those still at its place, whose recorded heading is closest to its own; otherwise
+   it moves forward by ``forward_m`` and re-anchors on the track point nearest to its new position
+   (searching forward only). When the target heading is the final one and within half a unit, it
+   emits STOP.
    A segment over which the agent emits nothing but STOP (standing still, or turning by less
    than half a unit) yields no episode.
 
@@ -39,6 +40,8 @@ from navida_data.actions import Action, Units, heading, wrap_angle
 DEFAULT_MIN_GAP_S = 0.5
 GAP_MEDIAN_FACTOR = 5.0
 BACKWARD_M = 0.05
+FORWARD_TOLERANCE_M = 1e-6
+"""A track point this much short of one step away still counts as a step ahead (rounding)."""
 YAW_TIE_M_PER_RAD = 0.02
 """When re-anchoring, one radian of heading difference weighs as much as 2 cm of distance."""
 
@@ -192,7 +195,7 @@ def replay(track: Track, units: Units = Units(), max_steps: int | None = None) -
         max_steps = int(4 * s[-1] / fwd + (2 * math.pi / turn) * (2 + s[-1] / fwd) + 64)
     converged = False
     for _ in range(max_steps):
-        k = _first_ahead(xs, zs, j, ax, az, fwd)
+        k = _first_ahead(xs, zs, j, ax, az, fwd - FORWARD_TOLERANCE_M)
         if k is not None:
             bearing = math.atan2(-(xs[k] - ax), -(zs[k] - az))  # the yaw that faces the target
         else:

@@ -35,8 +35,9 @@ from navida_data.shards import (
 )
 from navida_data.sources.base import Episode, Loaded, Source
 
-NOT_COUNTED_AS_REJECTS = frozenset({"filtered_language"})
-"""Reject kinds that are selections asked for (e.g. --languages), not bad input: they are listed
+NOT_COUNTED_AS_REJECTS = frozenset({"filtered_language", "no_motion"})
+"""Reject kinds that are selections asked for (e.g. --languages) or not episodes at all (a robot log's
+stretch without motion), not bad input: they are listed
 in rejects.jsonl so every input episode is accounted for, but not held against
 --max-reject-fraction."""
 

@@ -185,3 +185,58 @@ def vlnce(
 
     langs = tuple(x.strip() for x in languages.split(",") if x.strip())
     common.run(VLNCESource(VLNCEConfig(episodes, gt, frames, langs, turn_deg, check=common.check)))
+
+
+@command("mcap", "Example: navida-data ingest mcap robot.mcap --out data/robot --instruction 'Go to the kitchen.'")
+def mcap(
+    common: Common,
+    logs: Annotated[list[Path], typer.Argument(help="MCAP files or rosbag2 directories (metadata.yaml + *.mcap); "
+                                               "several logs are one dataset.", show_default=False)],
+    image_topic: Annotated[str | None, typer.Option(help="Camera topic (default: found by schema).")] = None,
+    pose_topic: Annotated[str | None, typer.Option(help="Pose topic (default: found by schema, odometry "
+                                                   "first).")] = None,
+    pose_fields: Annotated[str | None, typer.Option(help="x,y,yaw field names of a JSON planar pose topic, "
+                                                    "e.g. x,y,theta (ROS frame: x forward, y left).")] = None,
+    clock: Annotated[str, typer.Option(help="header (header.stamp) or log (log time); default: header when "
+                                       "images and poses all carry it.")] = "auto",
+    instruction: Annotated[str | None, typer.Option(help="Instruction of every episode (none: IDS only).")] = None,
+    instruction_topic: Annotated[str | None, typer.Option(help="std_msgs/String or JSON topic with the "
+                                                          "instruction (the last one before each episode).")] = None,
+    forward_m: Annotated[float, typer.Option(help="Metres per FORWARD.")] = 0.25,
+    turn_deg: Annotated[float, typer.Option(help="Degrees per TURN.")] = 15.0,
+    max_gap_s: Annotated[float | None, typer.Option(help="Split episodes at time gaps longer than this "
+                                                    "(default: max(0.5 s, 5x the median pose interval)).")] = None,
+    max_deviation_m: Annotated[float, typer.Option(help="Reject an episode whose discretised agent strays "
+                                                   "further from the recorded track.")] = 0.2,
+) -> None:
+    """Ingest robot logs: poses discretised into VLN-CE actions, the camera image nearest each step."""
+    from navida_data.sources.mcap import McapConfig, McapSource
+
+    fields = None
+    if pose_fields is not None:
+        parts = [x.strip() for x in pose_fields.split(",") if x.strip()]
+        fields = (parts + ["", "", ""])[:3] if len(parts) == 3 else tuple(parts)
+    src = McapSource(McapConfig(tuple(logs), image_topic, pose_topic, fields, clock,  # type: ignore[arg-type]
+                                instruction, instruction_topic, forward_m, turn_deg, max_gap_s, max_deviation_m,
+                                check=common.check))
+    src.tasks()
+    print_plans(src)
+    common.run(src)
+
+
+def print_plans(src: Any) -> None:
+    """The topics and clock each log was read with, and any damage found in it."""
+    from rich.table import Table
+
+    t = Table(title="logs")
+    for col in ("log", "pose topic", "image topic", "clock", "messages", "episodes"):
+        t.add_column(col)
+    for p in src.plans:
+        t.add_row(p.log, f"{p.pose_topic} ({p.pose_kind})", p.image_topic or "none (no frames)", p.clock,
+                  str(p.messages), str(p.episodes))
+    console.print(t)
+    for p in src.plans:
+        for note in p.notes:
+            console.print(f"{p.log}: {note}")
+        for prob in p.problems:
+            console.print(f"[yellow]{p.log}: {prob.message}[/yellow]")

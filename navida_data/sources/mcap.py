@@ -1,0 +1,428 @@
+"""``ingest mcap``: robot logs (MCAP files, rosbag2 directories) become trajectories of atomic actions.
+
+Planning (main process) reads each log once, linearly (:mod:`~navida_data.sources.mcap_io`):
+it decodes the pose messages, notes only the time and location of each image message, picks
+the topics (by schema when not given; odometry first among poses), picks one clock for
+everything (``header.stamp`` when the images and poses all carry it, else the log time), and
+discretises the pose track (:mod:`navida_data.discretise`). Each resulting episode is a task;
+its worker reads back only the image messages the episode uses (observation ``k`` is the image
+nearest in time to the pose the agent was anchored to before action ``k``), so memory stays
+bounded whatever the log's size. Raw images are encoded to JPEG once (quality 95).
+
+Poses are stored in the Habitat convention (y up, yaw about +y; the ROS odometry frame rotated by
+:func:`~navida_data.sources.mcap_topics.ros_to_habitat`): the *recorded* pose at each anchor, with
+its timestamp. An input episode is one segment of a log's pose track with motion in it; a
+segment without motion is listed in ``rejects.jsonl`` as ``no_motion`` (a selection, not bad
+input). Without an instruction the episodes have none and yield IDS triplets only.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.records import Channel, Schema
+
+from navida_data.actions import Units
+from navida_data.discretise import BACKWARD_M, Track, discretise, gap_threshold_s, nearest_frames, split_track
+from navida_data.errors import ConfigError, InputError
+from navida_data.sources.base import Frame, Group, Loaded, PlannedSource, check_image, fingerprint_file
+from navida_data.sources.frames import FrameCheck
+from navida_data.sources.mcap_decode import Decoder, Unsupported, cdr_leading_stamp, decoder_for
+from navida_data.sources.mcap_io import Loc, Problem, Scan, describe_topics, log_files, read_messages
+from navida_data.sources.mcap_topics import (
+    IMAGE_SCHEMAS,
+    INSTRUCTION_SCHEMAS,
+    JPEG_QUALITY,
+    POSE_PREFERENCE,
+    POSE_SCHEMAS,
+    TFChain,
+    has_planar_fields,
+    image_bytes,
+    image_stamp,
+    instruction_text,
+    pose_sample,
+    ros_to_habitat,
+)
+
+CLOCKS = ("auto", "header", "log")
+
+
+@dataclass(frozen=True)
+class McapConfig:
+    """logs: MCAP files or rosbag2 directories (one dataset; an episode never spans two logs)."""
+
+    logs: tuple[Path, ...]
+    image_topic: str | None = None
+    pose_topic: str | None = None
+    pose_fields: tuple[str, str, str] | None = None
+    clock: str = "auto"
+    instruction: str | None = None
+    instruction_topic: str | None = None
+    forward_m: float = 0.25
+    turn_deg: float = 15.0
+    max_gap_s: float | None = None
+    max_deviation_m: float = 0.2
+    split: str = "train"
+    jpeg_quality: int = JPEG_QUALITY
+    check: FrameCheck = field(default_factory=FrameCheck)
+
+    def __post_init__(self) -> None:
+        if not self.logs:
+            raise ConfigError("ingest mcap: give at least one LOG.mcap or rosbag2 directory")
+        for p in self.logs:
+            log_files(p)
+        if self.clock not in CLOCKS:
+            raise ConfigError(f"--clock must be header or log (or auto), got {self.clock!r}")
+        if self.instruction is not None and self.instruction_topic is not None:
+            raise ConfigError("give --instruction or --instruction-topic, not both")
+        if self.instruction is not None and not self.instruction.strip():
+            raise ConfigError("--instruction is empty")
+        if self.pose_fields is not None and len(self.pose_fields) != 3:
+            raise ConfigError(f"--pose-fields takes three names x,y,yaw, got {self.pose_fields}")
+        if self.max_gap_s is not None and not self.max_gap_s > 0:
+            raise ConfigError(f"--max-gap-s must be > 0, got {self.max_gap_s}")
+        if not self.max_deviation_m > 0:
+            raise ConfigError(f"--max-deviation-m must be > 0, got {self.max_deviation_m}")
+        if not 1 <= self.jpeg_quality <= 100:
+            raise ConfigError(f"jpeg_quality must be in 1..100, got {self.jpeg_quality}")
+        Units(self.forward_m, self.turn_deg)
+
+    @property
+    def units(self) -> Units:
+        return Units(self.forward_m, self.turn_deg)
+
+
+@dataclass(frozen=True)
+class McapEpisode:
+    """One planned episode: its row (without frames) and where its images are."""
+
+    file: str
+    episode_id: str
+    row: dict[str, Any]
+    files: tuple[str, ...]
+    frame_locs: tuple[Loc, ...]
+    image_kind: str | None
+    channel: Channel | None
+    schema: Schema | None
+
+    @property
+    def line(self) -> None:
+        return None
+
+
+@dataclass
+class _Topic:
+    key: tuple[int, int]
+    topic: str
+    kind: str
+    t_header: list[int | None] = field(default_factory=list)
+    t_log: list[int] = field(default_factory=list)
+    poses: list[tuple[float, float, float, float]] = field(default_factory=list)
+    locs: list[Loc] = field(default_factory=list)
+    errors: int = 0
+
+
+@dataclass
+class LogPlan:
+    """What planning found in one log (printed by the CLI, kept in each episode's info)."""
+
+    log: str
+    pose_topic: str
+    pose_kind: str
+    image_topic: str | None
+    clock: str
+    messages: int
+    problems: list[Problem]
+    episodes: int = 0
+    notes: list[str] = field(default_factory=list)
+    pose_samples: int = 0
+    span_ns: tuple[int, int] = (0, 0)
+
+
+class McapSource(PlannedSource):
+    name = "mcap"
+
+    def __init__(self, cfg: McapConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.plans: list[LogPlan] = []
+
+    def config(self) -> dict[str, Any]:
+        c = self.cfg
+        return {"source": self.name, "logs": [str(p) for p in c.logs], "image_topic": c.image_topic,
+                "pose_topic": c.pose_topic, "pose_fields": list(c.pose_fields) if c.pose_fields else None,
+                "clock": c.clock, "instruction": c.instruction, "instruction_topic": c.instruction_topic,
+                "forward_m": c.forward_m, "turn_deg": c.turn_deg, "max_gap_s": c.max_gap_s,
+                "max_deviation_m": c.max_deviation_m, "split": c.split, "jpeg_quality": c.jpeg_quality,
+                "max_pixels": c.check.max_pixels, "decode": c.check.decode}
+
+    def fingerprints(self) -> dict[str, str]:
+        return {str(f): fingerprint_file(f) for p in self.cfg.logs for f in log_files(p)}
+
+    def _plan(self) -> Iterator[tuple[str, str, Any, Any] | InputError]:
+        self.plans = []
+        stems: dict[str, int] = {}
+        for log in self.cfg.logs:
+            stem = log.name.removesuffix(".mcap") if log.is_file() else log.name
+            k = stems.get(stem, 0)
+            stems[stem] = k + 1
+            yield from self._plan_log(log, stem if k == 0 else f"{stem}.{k}")
+
+    # -- one log -------------------------------------------------------------------------------
+    def _scan(self, files: list[Path]) -> tuple[Scan, dict[tuple[int, int], _Topic], dict[tuple[int, int], int],
+                                                dict[tuple[int, int], str], list[tuple[int, str]]]:
+        """One linear pass: pose samples of every pose candidate, time and location of every image."""
+        cfg = self.cfg
+        scan = Scan(files)
+        topics: dict[tuple[int, int], _Topic | None] = {}
+        decoders: dict[tuple[int, int], Decoder | None] = {}
+        counts: dict[tuple[int, int], int] = {}
+        chain = TFChain()
+        instructions: list[tuple[int, str]] = []
+        unsupported: dict[tuple[int, int], str] = {}
+
+        def decoder(key: tuple[int, int]) -> Decoder | None:
+            if decoders.get(key) is None and key not in unsupported:
+                ch = scan.channels[key]
+                try:
+                    decoders[key] = decoder_for(ch, scan.schema_of(key[0], ch))
+                except Unsupported as e:
+                    unsupported[key] = str(e)
+            return decoders.get(key)
+
+        for loc, cid, log_time, data in scan.messages():
+            key = (loc[0], cid)
+            counts[key] = counts.get(key, 0) + 1
+            if key not in topics:
+                topics[key] = self._classify(scan, key)
+                decoders[key] = None
+            t = topics[key]
+            if t is None:
+                continue
+            if t.kind == "instruction":
+                dec = decoder(key)
+                try:
+                    text = instruction_text(dec(data)) if dec is not None else None
+                except Exception:
+                    text = None
+                if text:
+                    instructions.append((log_time, text))
+                continue
+            if t.kind in IMAGE_SCHEMAS.values():
+                if scan.channels[key].message_encoding == "cdr":
+                    stamp = cdr_leading_stamp(data)
+                else:
+                    dec = decoder(key)
+                    try:
+                        stamp = image_stamp(t.kind, dec(data)) if dec is not None else None
+                    except Exception:
+                        t.errors += 1
+                        continue
+                t.t_header.append(stamp)
+                t.t_log.append(log_time)
+                t.locs.append(loc)
+                continue
+            dec = decoder(key)
+            if dec is None:
+                continue
+            try:
+                msg = dec(data)
+                if t.kind in ("tf", "tf_static"):
+                    samples = chain.add(msg)
+                elif t.kind == "planar_json?":
+                    if not has_planar_fields(msg, cfg.pose_fields or ("x", "y", "theta")):
+                        topics[key] = None
+                        continue
+                    t.kind = "planar_json"
+                    samples = [s for s in [pose_sample(t.kind, msg, cfg.pose_fields)] if s is not None]
+                else:
+                    s = pose_sample(t.kind, msg, cfg.pose_fields)
+                    samples = [s] if s is not None else []
+            except Exception:
+                t.errors += 1
+                continue
+            if t.kind == "tf_static":
+                continue
+            for stamp, pose in samples:
+                t.t_header.append(stamp)
+                t.t_log.append(log_time)
+                t.poses.append(pose)
+        found = {k: v for k, v in topics.items() if v is not None}
+        return scan, found, counts, unsupported, instructions
+
+    def _classify(self, scan: Scan, key: tuple[int, int]) -> _Topic | None:
+        cfg = self.cfg
+        ch = scan.channels.get(key)
+        if ch is None:
+            return None
+        s = scan.schema_of(key[0], ch)
+        sname = s.name if s is not None else ""
+        if ch.topic == cfg.instruction_topic:
+            return _Topic(key, ch.topic, "instruction")
+        if cfg.image_topic in (None, ch.topic) and sname in IMAGE_SCHEMAS:
+            return _Topic(key, ch.topic, IMAGE_SCHEMAS[sname])
+        if sname in POSE_SCHEMAS:
+            kind = POSE_SCHEMAS[sname]
+            if kind == "tf" and ch.topic.endswith("tf_static"):
+                return _Topic(key, ch.topic, "tf_static") if cfg.pose_topic in (None, "/tf") else None
+            if cfg.pose_topic in (None, ch.topic):
+                return _Topic(key, ch.topic, kind)
+            return None
+        if ch.message_encoding == "json" and cfg.pose_fields is not None and cfg.pose_topic in (None, ch.topic):
+            return _Topic(key, ch.topic, "planar_json?")
+        if cfg.instruction_topic is None and sname in INSTRUCTION_SCHEMAS and ch.topic.endswith("instruction"):
+            return _Topic(key, ch.topic, "instruction")
+        return None
+
+    def _plan_log(self, log: Path, stem: str) -> Iterator[tuple[str, str, Any, Any] | InputError]:
+        cfg = self.cfg
+        file = str(log)
+        files = log_files(log)
+        scan, topics, counts, unsupported, instructions = self._scan(files)
+        listing = describe_topics(scan, counts)
+        poses = [t for t in topics.values() if t.kind in POSE_PREFERENCE and t.poses]
+        if not poses:
+            why = "; ".join(f"{scan.channels[k].topic}: {v}" for k, v in unsupported.items())
+            wanted = f"pose topic {cfg.pose_topic!r}" if cfg.pose_topic else "pose topic (" + ", ".join(
+                POSE_SCHEMAS) + (", or a JSON topic with --pose-fields" if cfg.pose_fields is None else
+                                 f", or a JSON topic with fields {','.join(cfg.pose_fields)}") + ")"
+            raise InputError(file, f"no usable {wanted}{' (' + why + ')' if why else ''}; the log has: {listing}",
+                             kind="no_pose_topic")
+        poses.sort(key=lambda t: (POSE_PREFERENCE.index(t.kind), -len(t.poses), t.topic))
+        pose = poses[0]
+        images = sorted((t for t in topics.values() if t.kind in IMAGE_SCHEMAS.values() and t.locs),
+                        key=lambda t: (-len(t.locs), t.topic))
+        if cfg.image_topic is not None and not images:
+            raise InputError(file, f"no usable image topic {cfg.image_topic!r}; the log has: {listing}",
+                             kind="no_image_topic")
+        image = images[0] if images else None
+        header_ok = all(s is not None for s in pose.t_header) and (
+            image is None or all(s is not None for s in image.t_header))
+        clock = cfg.clock if cfg.clock != "auto" else ("header" if header_ok else "log")
+        if clock == "header" and not header_ok:
+            raise InputError(file, f"--clock header, but {pose.topic}{' or ' + image.topic if image else ''} has "
+                             f"messages without a header stamp; use --clock log", kind="no_header_clock")
+        plan = LogPlan(file, pose.topic, pose.kind, image.topic if image else None, clock,
+                       sum(counts.values()), list(scan.problems))
+        if len(poses) > 1:
+            plan.notes.append(f"pose candidates {[t.topic for t in poses]}: used {pose.topic}")
+        if len(images) > 1:
+            plan.notes.append(f"image candidates {[t.topic for t in images]}: used {images[0].topic}")
+        self.plans.append(plan)
+
+        def times(t: _Topic) -> np.ndarray:
+            return np.array(t.t_header if clock == "header" else t.t_log, dtype=np.int64)
+
+        pt = times(pose)
+        order = np.argsort(pt, kind="stable")
+        hab = np.array([ros_to_habitat(*p) for p in pose.poses], dtype=np.float64)[order]
+        pt = pt[order]
+        plog = np.array(pose.t_log, dtype=np.int64)[order]
+        track = Track(pt, hab[:, 0], hab[:, 2], hab[:, 3])
+        plan.pose_samples, plan.span_ns = len(track), (int(pt[0]), int(pt[-1]))
+        units = cfg.units
+        if image is not None:
+            it = times(image)
+            iorder = np.argsort(it, kind="stable")
+            it = it[iorder]
+            ilocs = [image.locs[i] for i in iorder]
+            period = float(np.median(np.diff(it))) if len(it) > 1 else math.inf
+        instructions.sort(key=lambda x: x[0])
+        segments = split_track(track, cfg.max_gap_s, BACKWARD_M)
+        plans = {(p.segment.start, p.segment.end): p for p in discretise(track, units, cfg.max_gap_s, BACKWARD_M)}
+        ch = scan.channels[image.key] if image is not None else None
+        sch = scan.schema_of(image.key[0], ch) if ch is not None and image is not None else None
+        common_info = {"log": file, "clock": clock, "pose_topic": pose.topic, "image_topic": plan.image_topic,
+                       "gap_s": gap_threshold_s(track.t_ns, cfg.max_gap_s),
+                       "log_problems": [p.message for p in plan.problems]}
+        n = 0
+        for seg in segments:
+            eid = f"{stem}-{n:03d}"
+            ep = plans.get((seg.start, seg.end))
+            if ep is None:
+                dur = (track.t_ns[seg.end - 1] - track.t_ns[seg.start]) / 1e9
+                yield InputError(file, f"poses {seg.start}..{seg.end - 1} ({dur:.2f} s) show no motion of half a step "
+                                 f"or half a turn: no actions", f"{stem}-still-{seg.start}", kind="no_motion")
+                continue
+            n += 1
+            rep = ep.replay
+            if not rep.converged:
+                yield InputError(file, f"the replay did not reach the end of the track in {len(rep.actions)} actions",
+                                 eid, kind="no_convergence")
+                continue
+            if rep.max_deviation_m > cfg.max_deviation_m:
+                yield InputError(file, f"the discretised agent strays up to {rep.max_deviation_m:.3f} m from the "
+                                 f"recorded track (limit --max-deviation-m {cfg.max_deviation_m})", eid,
+                                 kind="deviation")
+                continue
+            anchors = np.array(rep.anchors, dtype=np.int64)
+            locs: tuple[Loc, ...] = ()
+            frame_t: list[int] = []
+            if image is not None:
+                idx = nearest_frames(pt[anchors], it, period / 2)
+                if (idx < 0).any():
+                    k = int(np.nonzero(idx < 0)[0][0])
+                    yield InputError(file, f"no image on {image.topic} within half a frame period "
+                                     f"({period / 2e6:.1f} ms) of the pose before action {k} "
+                                     f"(t = {int(pt[anchors[k]])} ns, {clock} clock)", eid, kind="missing_frames")
+                    continue
+                locs = tuple(ilocs[i] for i in idx)
+                frame_t = [int(it[i]) for i in idx]
+            text = cfg.instruction.strip() if cfg.instruction else None
+            if cfg.instruction_topic is not None or (text is None and instructions):
+                t0 = plog[seg.start]
+                before = [x for x in instructions if x[0] <= t0]
+                during = [x for x in instructions if t0 < x[0] <= plog[seg.end - 1]]
+                pick = before[-1] if before else (during[0] if during else None)
+                text = pick[1] if pick else None
+            info = {**common_info, "segment_ns": [int(track.t_ns[seg.start]), int(track.t_ns[seg.end - 1])],
+                    "ended_by": seg.ended_by, "path_length_m": round(ep.path_length_m, 6),
+                    "max_deviation_m": round(rep.max_deviation_m, 6), "frame_timestamps_ns": frame_t or None,
+                    "agent_poses": [[round(a, 6) for a in ag] for ag in rep.agent]}
+            row = {"episode_id": eid, "source": self.name, "split": cfg.split, "scene_id": stem,
+                   "trajectory_id": eid, "source_episode_ids": [eid],
+                   "instructions": [{"text": text, "language": "en", "instruction_id": eid}] if text else [],
+                   "actions": rep.actions,
+                   "poses": [{"x": float(hab[j, 0]), "y": float(hab[j, 1]), "z": float(hab[j, 2]),
+                              "yaw": float(hab[j, 3])} for j in anchors],
+                   "timestamps_ns": [int(pt[j]) for j in anchors],
+                   "forward_m": units.forward_m, "turn_deg": units.turn_deg, "num_frames": len(locs),
+                   "info": json.dumps(info)}
+            plan.episodes += 1
+            yield eid, eid, None, McapEpisode(file, eid, row, tuple(str(f) for f in files), locs,
+                                              image.kind if image else None, ch, sch)
+
+    # -- worker ----------------------------------------------------------------------------------
+    def load_group(self, task: Group) -> Loaded:
+        ep: McapEpisode = task.entries[0]
+        from navida_data.sources.base import Episode
+
+        if not ep.frame_locs:
+            return Loaded(Episode(dict(ep.row), [], origin=ep.file), [], 1)
+        assert ep.channel is not None and ep.image_kind is not None
+        try:
+            data = read_messages([Path(f) for f in ep.files], list(dict.fromkeys(ep.frame_locs)))
+            dec = decoder_for(ep.channel, ep.schema)
+            done: dict[Loc, Frame] = {}
+            frames = []
+            for k, loc in enumerate(ep.frame_locs):
+                if loc not in done:
+                    try:
+                        img = image_bytes(ep.image_kind, dec(data[loc]), self.cfg.jpeg_quality)
+                    except (ValueError, KeyError, TypeError) as e:
+                        raise InputError(ep.file, f"image for step {k} cannot be read: {e}", ep.episode_id,
+                                         kind="bad_image") from e
+                    done[loc] = check_image(img, ep.file, ep.episode_id, self.cfg.check.max_pixels,
+                                            self.cfg.check.decode)
+                f = done[loc]
+                frames.append(Frame(k, f.image, f.format, f.width, f.height))
+        except (InputError, Unsupported) as e:
+            err = e if isinstance(e, InputError) else InputError(ep.file, str(e), ep.episode_id, kind="bad_image")
+            return Loaded(None, [err], 1)
+        return Loaded(Episode(dict(ep.row), frames, origin=ep.file), [], 1)

@@ -42,9 +42,9 @@ def integrate(controls, yaw0=0.0, dt=0.05, sub=10):
     return Track.of(t, xs, zs, np.array([math.atan2(math.sin(a), math.cos(a)) for a in yaws]))
 
 
-speeds = st.floats(0.2, 0.6)
-# curvature radius >= 0.6 m: |w| <= v / 0.6
-controls = st.lists(st.tuples(speeds, st.floats(-1.0, 1.0)), min_size=15, max_size=40).map(
+speeds = st.floats(0.3, 0.6)
+# curvature radius >= 0.6 m: |w| <= v / 0.6; at least 3.75 m (15 steps: the last partial step is dropped)
+controls = st.lists(st.tuples(speeds, st.floats(-1.0, 1.0)), min_size=25, max_size=40).map(
     lambda cs: [(v, w * v / 0.6) for v, w in cs])
 
 

@@ -222,3 +222,48 @@ def test_rosbag2_copy_with_unused_topics_reads(tmp_path):
     # metadata.yaml lists only base_msgs_0.mcap: the extra file is not part of the bag
     with pytest.raises(InputError, match="no usable pose topic"):
         McapSource(McapConfig((tmp_path / "bag",))).tasks()
+
+
+def test_cli_ingest_mcap_prints_the_topics_and_vln_skips_episodes_without_instruction(tmp_path):
+    from typer.testing import CliRunner
+
+    from navida_data.cli.main import app
+
+    log = tmp_path / "robot.mcap"
+    write_log(log, "cdr_odom")
+    out = tmp_path / "d"
+    runner = CliRunner()
+    res = runner.invoke(app, ["ingest", "mcap", str(log), "--out", str(out), "--workers", "1"],
+                        env={"COLUMNS": "200"})
+    assert res.exit_code == 0, res.output
+    assert "/odom (odometry)" in res.output and "/camera/image/compressed" in res.output
+    assert "pose candidates" not in res.output  # one pose topic only
+    for cmd in (["chunk", str(out), "--workers", "1"], ["build-vln", str(out), "--workers", "1"]):
+        res = runner.invoke(app, cmd, env={"COLUMNS": "200"})
+        assert res.exit_code == 0, res.output
+    assert "episodes_without_instructions" in res.output and "2" in res.output
+    bad = runner.invoke(app, ["ingest", "mcap", str(ROSBAG2), "--out", str(tmp_path / "e")])
+    assert bad.exit_code != 0
+
+
+def test_pipeline_file_with_the_mcap_source(tmp_path):
+    from navida_data.errors import ConfigError
+    from navida_data.pipeline import load_pipeline
+
+    log = tmp_path / "robot.mcap"
+    write_log(log, "planar_json")
+    p = tmp_path / "p.toml"
+    p.write_text('[ingest]\nsource = "mcap"\nlogs = ["robot.mcap"]\npose_fields = ["x", "y", "theta"]\n'
+                 'instruction = "Go."\n[chunk]\n')
+    pipe = load_pipeline(p)
+    assert isinstance(pipe.source, McapSource) and pipe.source.cfg.logs == (log,)
+    assert pipe.source.cfg.pose_fields == ("x", "y", "theta")
+    p.write_text('[ingest]\nsource = "mcap"\nlogs = ["robot.mcap"]\nclock = "gps"\n[chunk]\n')
+    with pytest.raises(ConfigError, match="clock"):
+        load_pipeline(p)
+    # the shipped pipeline of the real log loads (where the shared data sits beside the checkout)
+    from pathlib import Path
+
+    shipped = Path(__file__).resolve().parents[1] / "pipelines" / "turtlebot_mcap.toml"
+    if (shipped.parent / "../../shared/data/mcap").is_dir():
+        assert isinstance(load_pipeline(shipped).source, McapSource)

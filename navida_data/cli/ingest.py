@@ -17,9 +17,19 @@ from typing import Annotated, Any
 
 import typer
 
-from navida_data.cli.options import MaxEpisodes, MaxRejectFraction, OutDir, Overwrite, Seed, Strict, Workers
+from navida_data.cli.options import (
+    EngineName,
+    MaxEpisodes,
+    MaxRejectFraction,
+    OutDir,
+    Overwrite,
+    Seed,
+    Strict,
+    Workers,
+)
 from navida_data.cli.render import console, kv_table
-from navida_data.ingest import IngestConfig, IngestResult, run_ingest
+from navida_data.engine import Engine, EngineConfig
+from navida_data.ingest import DEFAULT_SHARD_EPISODES, IngestConfig, IngestResult, run_ingest
 from navida_data.sources.base import DEFAULT_MAX_PIXELS, Source
 from navida_data.sources.frames import FrameCheck
 
@@ -37,7 +47,8 @@ class Common:
 
     out: Path
     workers: int = 0
-    shard_episodes: int = 10_000
+    engine: str = "local"
+    shard_episodes: int = DEFAULT_SHARD_EPISODES
     strict: bool = False
     max_reject_fraction: float = 0.01
     overwrite: bool = False
@@ -45,7 +56,7 @@ class Common:
     verify_images: bool = True
 
     def ingest_config(self) -> IngestConfig:
-        return IngestConfig(workers=self.workers, max_episodes=self.shard_episodes, strict=self.strict,
+        return IngestConfig(max_episodes=self.shard_episodes, strict=self.strict,
                             max_reject_fraction=self.max_reject_fraction)
 
     @property
@@ -53,11 +64,12 @@ class Common:
         return FrameCheck(self.max_pixels, self.verify_images)
 
     def run(self, source: Source) -> IngestResult | None:
-        return run_and_report(source, self.out, self.ingest_config(), self.overwrite)
+        return run_and_report(source, self.out, self.ingest_config(), self.overwrite,
+                              EngineConfig(self.engine, self.workers))
 
 
 COMMON: dict[str, Any] = {
-    "out": OutDir, "workers": Workers, "shard_episodes": MaxEpisodes, "strict": Strict,
+    "out": OutDir, "workers": Workers, "engine": EngineName, "shard_episodes": MaxEpisodes, "strict": Strict,
     "max_reject_fraction": MaxRejectFraction, "overwrite": Overwrite, "max_pixels": MaxPixels,
     "verify_images": VerifyImages,
 }
@@ -98,13 +110,14 @@ def command(name: str, epilog: str, images: bool = True) -> Callable[[Callable[.
     return deco
 
 
-def run_and_report(source: Source, out: Path, cfg: IngestConfig, overwrite: bool) -> IngestResult | None:
+def run_and_report(source: Source, out: Path, cfg: IngestConfig, overwrite: bool,
+                   engine: Engine | EngineConfig | None = None) -> IngestResult | None:
     """Run the ingest and print its summary tables, also when too many episodes were rejected."""
     from navida_data.errors import TooManyRejects
     from navida_data.manifest import load_manifest
 
     try:
-        res = run_ingest(source, out, cfg, overwrite)
+        res = run_ingest(source, out, cfg, overwrite, engine)
     except TooManyRejects:
         _print(load_manifest(out)["stages"]["ingest"], out)
         raise

@@ -22,6 +22,8 @@ from rich.table import Table
 
 os.environ.setdefault("NAVIDA_NO_PROGRESS", "1")
 
+from bench_mcap import bench_mcap  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+
 from navida_data.actions import Pose  # noqa: E402
 from navida_data.hpac import HPACConfig, chunk_episode  # noqa: E402
 from navida_data.ingest import IngestConfig, run_ingest  # noqa: E402
@@ -107,6 +109,7 @@ def main() -> None:
         results["synthetic_ingest_2_workers"] = bench_synthetic(tmp, 40, 2)
         results["vlnce_val_seen_ingest"] = bench_vlnce(tmp)
         results["hpac"] = bench_hpac()
+        results["mcap_ingest_vs_reader"] = bench_mcap(tmp, 20 if args.quick else 200)
         if not args.quick:
             results["default_build"] = bench_build(tmp)
     finally:

@@ -43,7 +43,9 @@ TRAJECTORIES = pa.schema([
        doc="the input episodes (annotation records) this row stands for, in input order"),
     _f("instructions", pa.list_(INSTRUCTION), doc="one or more instructions (may be empty for robot logs)"),
     _f("actions", pa.list_(pa.int8()), doc="atomic action ids, 0 STOP 1 FORWARD 2 TURN_LEFT 3 TURN_RIGHT"),
-    _f("poses", pa.list_(POSE), True, "one pose per frame (len(actions) + 1), Habitat convention, y up"),
+    _f("poses", pa.list_(POSE), True, "one pose per frame (len(actions) + 1), Habitat convention: y up, yaw "
+       "about +y; mcap: the recorded pose in the log's odometry (or TF root) frame, ROS z-up rotated "
+       "to y-up (x = -y_ros, y = z_ros, z = -x_ros)"),
     _f("timestamps_ns", pa.list_(pa.int64()), True, "one timestamp per frame, integer nanoseconds"),
     _f("forward_m", pa.float64(), doc="metres per FORWARD"),
     _f("turn_deg", pa.float64(), doc="degrees per TURN"),

@@ -236,7 +236,7 @@ def test_cli_ingest_mcap_prints_the_topics_and_vln_skips_episodes_without_instru
     res = runner.invoke(app, ["ingest", "mcap", str(log), "--out", str(out), "--workers", "1"],
                         env={"COLUMNS": "200"})
     assert res.exit_code == 0, res.output
-    assert "/odom (odometry)" in res.output and "/camera/image/compressed" in res.output
+    assert "poses from /odom (odometry), images from /camera/image/compressed, header clock" in res.output
     assert "pose candidates" not in res.output  # one pose topic only
     for cmd in (["chunk", str(out), "--workers", "1"], ["build-vln", str(out), "--workers", "1"]):
         res = runner.invoke(app, cmd, env={"COLUMNS": "200"})
@@ -267,3 +267,23 @@ def test_pipeline_file_with_the_mcap_source(tmp_path):
     shipped = Path(__file__).resolve().parents[1] / "pipelines" / "turtlebot_mcap.toml"
     if (shipped.parent / "../../shared/data/mcap").is_dir():
         assert isinstance(load_pipeline(shipped).source, McapSource)
+
+
+def test_in_place_cdr_pose_reading_equals_full_decoding():
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from navida_data.sources.mcap_decode import cdr_pose
+    from navida_data.sources.mcap_topics import pose_sample
+
+    kinds = {"/odom": "odometry", "/amcl_pose": "pose_with_covariance"}
+    n = 0
+    with open(TURTLEBOT, "rb") as f:
+        for _, ch, msg, dec in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(
+                topics=list(kinds)):
+            fast = cdr_pose(kinds[ch.topic], msg.data)
+            assert fast is not None and fast == pose_sample(kinds[ch.topic], dec)
+            n += 1
+            if n >= 150 and ch.topic == "/amcl_pose":
+                break
+    assert cdr_pose("odometry", b"\x00\x01\x00\x00" + b"\x00" * 10) is None  # too short: decode it fully

@@ -238,18 +238,12 @@ def mcap(
 
 
 def print_plans(src: Any) -> None:
-    """The topics and clock each log was read with, and any damage found in it."""
-    from rich.table import Table
-
-    t = Table(title="logs")
-    for col in ("log", "pose topic", "image topic", "clock", "messages", "episodes"):
-        t.add_column(col)
+    """The topics and clock each log was read with, and any damage found in it (one line each)."""
     for p in src.plans:
-        t.add_row(p.log, f"{p.pose_topic} ({p.pose_kind})", p.image_topic or "none (no frames)", p.clock,
-                  str(p.messages), str(p.episodes))
-    console.print(t)
-    for p in src.plans:
+        console.print(f"{p.log}: poses from {p.pose_topic} ({p.pose_kind}), images from "
+                      f"{p.image_topic or 'nowhere (no image topic: no frames)'}, {p.clock} clock, "
+                      f"{p.messages} messages, {p.episodes} episodes", soft_wrap=True, markup=False)
         for note in p.notes:
-            console.print(f"{p.log}: {note}")
+            console.print(f"{p.log}: {note}", soft_wrap=True, markup=False)
         for prob in p.problems:
-            console.print(f"[yellow]{p.log}: {prob.message}[/yellow]")
+            console.print(f"{p.log}: {prob.message}", soft_wrap=True, markup=False, style="yellow")

@@ -33,7 +33,7 @@ from navida_data.discretise import BACKWARD_M, Track, discretise, gap_threshold_
 from navida_data.errors import ConfigError, InputError
 from navida_data.sources.base import Frame, Group, Loaded, PlannedSource, check_image, fingerprint_file
 from navida_data.sources.frames import FrameCheck
-from navida_data.sources.mcap_decode import Decoder, Unsupported, cdr_leading_stamp, decoder_for
+from navida_data.sources.mcap_decode import Decoder, Unsupported, cdr_leading_stamp, cdr_pose, decoder_for
 from navida_data.sources.mcap_io import Loc, Problem, Scan, describe_topics, log_files, read_messages
 from navida_data.sources.mcap_topics import (
     IMAGE_SCHEMAS,
@@ -51,6 +51,7 @@ from navida_data.sources.mcap_topics import (
 )
 
 CLOCKS = ("auto", "header", "log")
+CDR_POSE_KINDS = ("odometry", "pose_stamped", "pose_with_covariance")
 
 
 @dataclass(frozen=True)
@@ -228,6 +229,13 @@ class McapSource(PlannedSource):
                 t.t_log.append(log_time)
                 t.locs.append(loc)
                 continue
+            if t.kind in CDR_POSE_KINDS and scan.channels[key].message_encoding == "cdr":
+                fast = cdr_pose(t.kind, data)
+                if fast is not None:
+                    t.t_header.append(fast[0])
+                    t.t_log.append(log_time)
+                    t.poses.append(fast[1])
+                    continue
             dec = decoder(key)
             if dec is None:
                 continue

@@ -14,6 +14,7 @@ from either.
 from __future__ import annotations
 
 import json
+import math
 import struct
 from collections.abc import Callable
 from typing import Any
@@ -137,3 +138,32 @@ def decoder_for(channel: Channel, schema: Schema | None) -> Decoder:
         except Exception as e:
             raise Unsupported(f"schema {schema.name!r} cannot be parsed: {e}".splitlines()[0]) from e
     raise Unsupported(f"schema encoding {schema.encoding!r}")
+
+
+_POSE_LEADS = {"odometry": 1, "pose_stamped": 0, "pose_with_covariance": 0}
+"""Strings between the header and the pose: Odometry has child_frame_id."""
+
+
+def cdr_pose(kind: str, data: bytes | memoryview) -> tuple[int, tuple[float, float, float, float]] | None:
+    """(header stamp, ROS (x, y, z, yaw)) of a little-endian CDR Odometry / PoseStamped /
+    PoseWithCovarianceStamped, read in place (decoding the covariances costs ~100x more); None
+    when the message is not laid out as expected (the caller decodes it fully)."""
+
+    strings = _POSE_LEADS.get(kind)
+    if strings is None or len(data) < 12 or data[0] != 0 or data[1] != 1:
+        return None
+    try:
+        sec, nsec, n = struct.unpack_from("<iII", data, 4)
+        pos = 16 + n  # after frame_id (offsets from the message start; CDR aligns from byte 4)
+        for _ in range(strings):
+            pos += (-(pos - 4)) % 4
+            (n,) = struct.unpack_from("<I", data, pos)
+            pos += 4 + n
+        pos += (-(pos - 4)) % 8
+        x, y, z, qx, qy, qz, qw = struct.unpack_from("<7d", data, pos)
+    except struct.error:
+        return None
+    if not all(math.isfinite(v) for v in (x, y, z, qx, qy, qz, qw)):
+        return None
+    yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    return sec * 1_000_000_000 + nsec, (x, y, z, yaw)

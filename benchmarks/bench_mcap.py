@@ -4,6 +4,7 @@ The log: a robot driven by random atomic actions (0.5 s each) with a 640x480 JPE
 30 Hz (``sensor_msgs/msg/CompressedImage``, CDR) and odometry at 50 Hz, zstd chunks, about
 ``--mb`` MB. The peer, measured in the same run on the same file: ``mcap.reader.make_reader``
 iterating every message (no decoding), and the same with ``mcap-ros2-support`` decoding.
+Also the discretisation's recovered-action accuracy on random action sequences with pose noise.
 
     .venv/bin/python benchmarks/bench_mcap.py --mb 200
 """
@@ -29,6 +30,7 @@ from mcap_ros2._dynamic import serialize_dynamic  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
 from navida_data.actions import Pose, Units, rollout  # noqa: E402
+from navida_data.discretise import Track, discretise  # noqa: E402
 from navida_data.ingest import IngestConfig, run_ingest  # noqa: E402
 from navida_data.sources.mcap import McapConfig, McapSource  # noqa: E402
 
@@ -87,6 +89,51 @@ def write_camera_log(path: Path, mb: float, seed: int = 0) -> dict[str, float]:
     return {"frames": n_frames, "actions": n_actions}
 
 
+def _noisy_track(actions: list[int], rng: np.random.Generator, noise_m: float, noise_deg: float,
+                 per: int = 10) -> Track:
+    """The simulated robot's 20 Hz pose track for ``actions``, with white noise on every sample."""
+    poses = rollout(Pose(0, 0, 0, float(rng.uniform(-3, 3))), actions[:-1], Units())
+    xs, zs, ys = [], [], []
+    for a, b in zip(poses, poses[1:]):
+        for u in np.arange(per) / per:
+            xs.append(a.x + u * (b.x - a.x))
+            zs.append(a.z + u * (b.z - a.z))
+            ys.append(a.yaw + u * math.remainder(b.yaw - a.yaw, 2 * math.pi))
+    xs += [poses[-1].x] * (per + 1)
+    zs += [poses[-1].z] * (per + 1)
+    ys += [poses[-1].yaw] * (per + 1)
+    n = len(xs)
+    return Track.of(np.arange(n) * 50_000_000, np.array(xs) + rng.normal(0, noise_m, n),
+                    np.array(zs) + rng.normal(0, noise_m, n), np.array(ys) + rng.normal(0, math.radians(noise_deg), n))
+
+
+def bench_accuracy(episodes: int = 200, seed: int = 0) -> dict[str, float]:
+    """Recovered-action accuracy of the discretisation on random action sequences (10-60 actions, no
+    left-right reversals), per pose noise level: exact episodes and matched actions (difflib)."""
+    import difflib
+
+    out: dict[str, float] = {}
+    for noise_m, noise_deg in ((0.0, 0.0), (0.005, 0.5), (0.01, 1.0)):
+        rng = np.random.default_rng(seed)
+        exact = matched = total = 0
+        for _ in range(episodes):
+            truth: list[int] = []
+            for a in rng.choice([1, 1, 1, 2, 3], size=int(rng.integers(10, 60))):
+                if not (truth and {int(a), truth[-1]} == {2, 3}):
+                    truth.append(int(a))
+            truth.append(0)
+            plans = discretise(_noisy_track(truth, rng, noise_m, noise_deg))
+            got = plans[0].replay.actions if len(plans) == 1 else []
+            exact += got == truth
+            sm = difflib.SequenceMatcher(a=truth, b=got, autojunk=False)
+            matched += sum(b.size for b in sm.get_matching_blocks())
+            total += len(truth)
+        key = f"noise_{noise_m * 100:g}cm_{noise_deg:g}deg"
+        out[key + "_exact_episodes"] = exact / episodes
+        out[key + "_actions_matched"] = matched / total
+    return out
+
+
 def bench_mcap(tmp: Path, mb: float = 200, workers: int = 1) -> dict[str, float]:
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
@@ -125,7 +172,7 @@ def main() -> None:
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="navida-bench-mcap-"))
     try:
-        print(json.dumps(bench_mcap(tmp, args.mb, args.workers), indent=2))
+        print(json.dumps({"ingest": bench_mcap(tmp, args.mb, args.workers), "accuracy": bench_accuracy()}, indent=2))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

@@ -22,7 +22,7 @@ from rich.table import Table
 
 os.environ.setdefault("NAVIDA_NO_PROGRESS", "1")
 
-from bench_mcap import bench_mcap  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
+from bench_mcap import bench_accuracy, bench_mcap  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 from navida_data.actions import Pose  # noqa: E402
 from navida_data.hpac import HPACConfig, chunk_episode  # noqa: E402
@@ -110,6 +110,7 @@ def main() -> None:
         results["vlnce_val_seen_ingest"] = bench_vlnce(tmp)
         results["hpac"] = bench_hpac()
         results["mcap_ingest_vs_reader"] = bench_mcap(tmp, 20 if args.quick else 200)
+        results["mcap_recovered_actions"] = bench_accuracy(50 if args.quick else 200)
         if not args.quick:
             results["default_build"] = bench_build(tmp)
     finally:

@@ -287,3 +287,23 @@ def test_in_place_cdr_pose_reading_equals_full_decoding():
             if n >= 150 and ch.topic == "/amcl_pose":
                 break
     assert cdr_pose("odometry", b"\x00\x01\x00\x00" + b"\x00" * 10) is None  # too short: decode it fully
+
+
+def test_decoders_for_idl_custom_and_empty_schemas():
+    from mcap.records import Channel, Schema
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    from navida_data.sources.mcap_decode import Unsupported, decoder_for
+
+    idl = ("module my_msgs { module msg { struct Waypoint { double x; double y; string label; }; }; };\n")
+    text = "float64 x\nfloat64 y\nstring label\n"
+    data = serialize_dynamic("my_msgs/msg/Waypoint", text)["my_msgs/msg/Waypoint"]({"x": 1.5, "y": -2.0,
+                                                                                     "label": "door"})
+    ch = Channel(id=1, topic="/wp", message_encoding="cdr", schema_id=1, metadata={})
+    for encoding, body in (("ros2idl", idl), ("ros2msg", text)):  # rosbags for IDL, mcap-ros2 for the custom msg
+        m = decoder_for(ch, Schema(id=1, name="my_msgs/msg/Waypoint", encoding=encoding, data=body.encode()))(data)
+        assert (m.x, m.y, m.label) == (1.5, -2.0, "door")
+    with pytest.raises(Unsupported, match="not a standard ROS 2 message"):
+        decoder_for(ch, Schema(id=1, name="my_msgs/msg/Waypoint", encoding="ros2msg", data=b""))
+    with pytest.raises(Unsupported, match="message encoding"):
+        decoder_for(Channel(id=2, topic="/p", message_encoding="protobuf", schema_id=1, metadata={}), None)

@@ -181,7 +181,7 @@ class _Corrupt(Exception):
     pass
 
 
-def _chunk_data(body: bytes) -> bytes:
+def _chunk_data(body: bytes, check_crc: bool = True) -> bytes:
     try:
         _start, _end, usize, crc, clen = _CHUNK.unpack_from(body, 0)
         comp = body[_CHUNK.size:_CHUNK.size + clen].decode()
@@ -205,7 +205,7 @@ def _chunk_data(body: bytes) -> bytes:
         raise _Corrupt(f"{comp} data does not decompress: {e}") from e
     if len(data) != usize:
         raise _Corrupt(f"decompressed to {len(data)} bytes, header says {usize}")
-    if crc and zlib.crc32(data) != crc:
+    if check_crc and crc and zlib.crc32(data) != crc:
         raise _Corrupt("CRC mismatch")
     return data
 
@@ -241,7 +241,7 @@ def read_messages(files: list[Path], locs: list[Loc]) -> dict[Loc, bytes]:
             if op == OP_MESSAGE:
                 out[(fi, off, 0)] = body[_MSG.size:]
                 continue
-            data = _chunk_data(body)
+            data = _chunk_data(body, check_crc=False)  # checked when the log was planned
             ordinal = 0
             for rop, a, b in _records(data):
                 if rop == OP_MESSAGE:

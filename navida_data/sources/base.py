@@ -105,6 +105,40 @@ def image_header(data: bytes) -> tuple[str, int, int] | None:
     return None
 
 
+def jpeg_end(data: bytes) -> int | None:
+    """The offset just past a JPEG's end-of-image marker (walking its segments and entropy-coded
+    scans, so an EOI inside an embedded thumbnail does not count), or None when it has none: the
+    file is truncated. Bytes after the EOI are accepted, as the decoders accept them."""
+    i, n = 2, len(data)
+    while i + 4 <= n:
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker == 0xD9:
+            return i + 2
+        if marker in (0x01,) or 0xD0 <= marker <= 0xD7:
+            i += 2
+            continue
+        length = int.from_bytes(data[i + 2:i + 4], "big")
+        if length < 2:
+            return None
+        i += 2 + length
+        if marker == 0xDA:  # start of scan: entropy-coded data up to the next marker (not FF00, not RSTn)
+            while i + 1 < n:
+                if data[i] == 0xFF and data[i + 1] != 0x00 and not 0xD0 <= data[i + 1] <= 0xD7 \
+                        and data[i + 1] != 0xFF:
+                    break
+                i += 1
+            else:
+                return None
+    if i + 2 <= n and data[i] == 0xFF and data[i + 1] == 0xD9:
+        return i + 2
+    return None
+
+
 def check_image(data: bytes, file: str, episode: str, max_pixels: int = DEFAULT_MAX_PIXELS,
                 decode: bool = True) -> Frame:
     """Validate one encoded image: header, pixel limit (before decoding), then a full decode."""
@@ -123,7 +157,7 @@ def check_image(data: bytes, file: str, episode: str, max_pixels: int = DEFAULT_
         arr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
         if arr is None or arr.shape[0] != h or arr.shape[1] != w:
             raise InputError(file, "image is truncated or cannot be decoded", episode, kind="bad_image")
-        if fmt == "jpeg" and not data.rstrip(b"\x00").endswith(b"\xff\xd9"):
+        if fmt == "jpeg" and jpeg_end(data) is None:
             raise InputError(file, "JPEG is truncated (no end-of-image marker)", episode, kind="bad_image")
     return Frame(0, data, fmt, w, h)
 

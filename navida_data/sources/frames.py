@@ -9,7 +9,9 @@ duplicated when there are N.
 
 from __future__ import annotations
 
+import os
 import re
+import stat
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,27 +27,69 @@ class FrameCheck:
     decode: bool = True
 
 
-def safe_dir(root: Path, rel: str, file: str, episode: str) -> Path:
-    """``root / rel`` if it stays inside ``root`` (after resolving links), else an InputError."""
-    base = root.resolve()
-    p = (root / rel).resolve()
+NAME_MAX = 255
+"""Bytes in one file name (Linux): a longer path component is refused before touching the disk."""
+
+
+def _path_problem(rel: str) -> str | None:
+    if "\x00" in rel:
+        return "contains a NUL byte"
+    try:
+        parts = [os.fsencode(c) for c in rel.split("/")]
+    except UnicodeError:
+        return "is not valid Unicode"
+    if any(len(c) > NAME_MAX for c in parts):
+        return f"has a path component over {NAME_MAX} bytes (file name too long)"
+    return None
+
+
+def safe_dir(root: Path, rel: str, file: str, episode: str, field: str = "frame path") -> Path:
+    """``root / rel`` if it stays inside ``root`` (after resolving links), else an InputError naming
+    ``field`` (the annotation field ``rel`` came from). Never raises anything but InputError."""
+    problem = _path_problem(rel)
+    if problem is not None:
+        raise InputError(file, f"{field} {_short(rel)} {problem}; refused", episode, kind="unsafe_path")
+    try:
+        base = root.resolve()
+        p = (root / rel).resolve()
+    except (OSError, RuntimeError, ValueError) as e:  # RuntimeError: a symlink loop (Python < 3.13)
+        raise InputError(file, f"{field} {_short(rel)} cannot be resolved: {_reason(e)}", episode,
+                         kind="unsafe_path") from None
     if p != base and base not in p.parents:
-        raise InputError(file, f"frame path {rel!r} resolves to {p}, outside the input root {base}; refused",
+        raise InputError(file, f"{field} {_short(rel)} resolves to {p}, outside the input root {base}; refused",
                          episode, kind="unsafe_path")
     return p
 
 
-def list_numbered(d: Path, pattern: re.Pattern[str], file: str, episode: str) -> list[tuple[int, Path, re.Match[str]]]:
-    """Files of ``d`` whose names match ``pattern`` (group 1: the number), sorted numerically."""
-    if not d.is_dir():
-        raise InputError(file, f"frame directory {d} does not exist", episode, kind="missing_frames")
+def _short(value: str, limit: int = 80) -> str:
+    r = repr(value)
+    return r if len(r) <= limit else r[:limit] + "..."
+
+
+def _reason(e: BaseException) -> str:
+    return e.strerror if isinstance(e, OSError) and e.strerror else str(e)
+
+
+def list_numbered(d: Path, pattern: re.Pattern[str], file: str, episode: str,
+                  named: str = "") -> list[tuple[int, Path, re.Match[str]]]:
+    """Files of ``d`` whose names match ``pattern`` (group 1: the number), sorted numerically.
+    ``named`` says where ``d`` came from in the errors (e.g. ``video_id 'v1'``)."""
+    label = f" (from {named})" if named else ""
+    try:
+        if not d.is_dir():
+            raise InputError(file, f"frame directory {d}{label} does not exist", episode, kind="missing_frames")
+        names = sorted(p.name for p in d.iterdir())
+    except OSError as e:
+        raise InputError(file, f"cannot list frame directory {d}{label}: {_reason(e)}", episode,
+                         kind="missing_frames") from None
     found = []
-    for p in d.iterdir():
-        m = pattern.fullmatch(p.name)
+    for name in names:
+        m = pattern.fullmatch(name)
         if m:
-            found.append((int(m.group(1)), p, m))
+            found.append((int(m.group(1)), d / name, m))
     if not found:
-        raise InputError(file, f"no frame files matching {pattern.pattern!r} in {d}", episode, kind="missing_frames")
+        raise InputError(file, f"no frame files matching {pattern.pattern!r} in {d}{label}", episode,
+                         kind="missing_frames")
     found.sort(key=lambda t: t[0])
     first = found[0][0]
     if first not in (0, 1):
@@ -58,19 +102,47 @@ def list_numbered(d: Path, pattern: re.Pattern[str], file: str, episode: str) ->
     return found
 
 
+def read_regular(p: Path, root: Path, file: str, episode: str) -> bytes:
+    """The bytes of frame file ``p``: it must resolve inside ``root`` and be a regular file (a FIFO,
+    a device or a directory under a frame's name is refused, never opened for a blocking read)."""
+    base = root.resolve()
+    try:
+        rp = Path(os.path.realpath(p, strict=True))
+    except (OSError, ValueError) as e:
+        raise InputError(file, f"cannot read frame {p}: {_reason(e)}", episode, kind="missing_frames") from None
+    if base not in rp.parents:
+        raise InputError(file, f"frame {p} resolves to {rp}, outside the input root {base}; refused", episode,
+                         kind="unsafe_path")
+    try:
+        fd = os.open(rp, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError as e:
+        raise InputError(file, f"cannot read frame {p}: {_reason(e)}", episode, kind="missing_frames") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise InputError(file, f"frame {p} is not a regular file ({_file_type(st.st_mode)}); refused", episode,
+                             kind="bad_image")
+        with os.fdopen(fd, "rb", closefd=False) as f:
+            return f.read()
+    except OSError as e:
+        raise InputError(file, f"cannot read frame {p}: {_reason(e)}", episode, kind="missing_frames") from None
+    finally:
+        os.close(fd)
+
+
+def _file_type(mode: int) -> str:
+    for test, name in ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISDIR, "a directory"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
 def read_frames(paths: list[Path], root: Path, file: str, episode: str, check: FrameCheck) -> list[Frame]:
     """Read and check the images at ``paths`` as frames 0..len-1."""
-    base = root.resolve()
     out = []
     for k, p in enumerate(paths):
-        rp = p.resolve()
-        if base not in rp.parents:
-            raise InputError(file, f"frame {p} resolves to {rp}, outside the input root {base}; refused", episode,
-                             kind="unsafe_path")
-        try:
-            data = rp.read_bytes()
-        except OSError as e:
-            raise InputError(file, f"cannot read frame {p}: {e.strerror}", episode, kind="missing_frames") from e
+        data = read_regular(p, root, file, episode)
         try:
             f = check_image(data, str(p), episode, check.max_pixels, check.decode)
         except InputError as e:

@@ -18,7 +18,7 @@ from navida_data.actions import Units
 from navida_data.errors import ConfigError, InputError
 from navida_data.sources.base import Episode, Group, Loaded, PlannedSource, fingerprint_file
 from navida_data.sources.frames import FrameCheck, fit_frames, list_numbered, read_frames, safe_dir
-from navida_data.sources.records import check_actions, check_text, iter_jsonl, require
+from navida_data.sources.records import check_actions, check_id, check_text, freeze, iter_jsonl, require
 
 FRAME_RE = re.compile(r"frame_(\d+)\.jpe?g")
 
@@ -71,15 +71,16 @@ class NavidaSource(PlannedSource):
             if isinstance(rec, InputError):
                 yield rec
                 continue
-            eid = str(rec.get("episode_id", ""))
+            raw_id = rec.get("episode_id", "")
+            label = str(raw_id) if isinstance(raw_id, str | int) and not isinstance(raw_id, bool) else None
             try:
-                require(rec, ("episode_id", "video_id", "instruction", "actions"), file, eid or None, no)
+                require(rec, ("episode_id", "video_id", "instruction", "actions"), file, label or None, no)
+                eid = check_id(rec["episode_id"], "episode_id", file, None, no)
+                video = check_id(rec["video_id"], "video_id", file, eid, no)
             except InputError as e:
                 yield e
                 continue
-            sig = tuple(rec["actions"]) if isinstance(rec["actions"], list) else repr(rec["actions"])
-            yield eid, str(rec["video_id"]), sig, Line(file, no, eid, str(rec["video_id"]), rec["instruction"],
-                                                       rec["actions"])
+            yield eid, video, freeze(rec["actions"]), Line(file, no, eid, video, rec["instruction"], rec["actions"])
 
     def load_group(self, task: Group) -> Loaded:
         lines: list[Line] = list(task.entries)
@@ -87,8 +88,8 @@ class NavidaSource(PlannedSource):
         rejects: list[InputError] = []
         try:
             actions = check_actions(first.actions, first.file, first.episode_id, first.line)
-            d = safe_dir(self.cfg.images, first.video_id, first.file, first.episode_id)
-            found = list_numbered(d, FRAME_RE, first.file, first.episode_id)
+            d = safe_dir(self.cfg.images, first.video_id, first.file, first.episode_id, "video_id")
+            found = list_numbered(d, FRAME_RE, first.file, first.episode_id, f"video_id {first.video_id!r}")
             frames = read_frames([p for _, p, _ in found], self.cfg.images, first.file, first.episode_id,
                                  self.cfg.check)
             frames = fit_frames(frames, len(actions), first.file, first.episode_id, str(d))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gzip
 import json
+import math
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -32,6 +33,8 @@ def load_json(path: Path) -> Any:
     except json.JSONDecodeError as e:
         raise InputError(str(path), f"invalid JSON at line {e.lineno} column {e.colno}: {e.msg}",
                          kind="invalid_json") from e
+    except ValueError as e:  # e.g. an integer over Python's digit limit
+        raise InputError(str(path), f"invalid JSON: {e}", kind="invalid_json") from e
 
 
 def iter_jsonl(path: Path) -> Iterator[tuple[int, dict[str, Any] | InputError]]:
@@ -56,6 +59,9 @@ def iter_jsonl(path: Path) -> Iterator[tuple[int, dict[str, Any] | InputError]]:
                 yield no, InputError(str(path), f"invalid JSON: {e.msg} (column {e.colno})", line=no,
                                      kind="invalid_json")
                 continue
+            except ValueError as e:  # e.g. an integer over Python's digit limit
+                yield no, InputError(str(path), f"invalid JSON: {e}", line=no, kind="invalid_json")
+                continue
             if not isinstance(rec, dict):
                 yield no, InputError(str(path), f"expected a JSON object, got {type(rec).__name__}", line=no,
                                      kind="invalid_json")
@@ -78,19 +84,76 @@ def check_actions(actions: Any, file: str, episode: str | None, line: int | None
            or a not in VALID_ACTIONS]
     if bad:
         i, a = bad[0]
-        raise InputError(file, f"unknown action id {a!r} at index {i} (valid: 0 STOP, 1 FORWARD, 2 TURN_LEFT, "
-                         f"3 TURN_RIGHT)", episode, line, kind="unknown_action")
+        raise InputError(file, f"unknown action id {shorten(a)} at index {i} of actions (valid: 0 STOP, 1 FORWARD, "
+                         f"2 TURN_LEFT, 3 TURN_RIGHT)", episode, line, kind="unknown_action")
     if require_stop:
         if actions[-1] != Action.STOP:
             raise InputError(file, f"actions do not end in STOP (0); last action is {actions[-1]}", episode, line,
                              kind="no_stop")
         early = [i for i, a in enumerate(actions[:-1]) if a == Action.STOP]
         if early:
-            raise InputError(file, f"STOP (0) at index {early[0]} before the end", episode, line, kind="no_stop")
+            raise InputError(file, f"STOP (0) at index {early[0]} of actions before the end", episode, line,
+                             kind="no_stop")
     return [int(a) for a in actions]
 
 
 def check_text(text: Any, file: str, episode: str | None, line: int | None = None, what: str = "instruction") -> str:
-    if not isinstance(text, str) or not text.strip():
+    if not isinstance(text, str):
+        raise InputError(file, f"{what} must be a string, got {_kind(text)}", episode, line, kind="invalid_record")
+    _check_unicode(text, what, file, episode, line)
+    if not text.strip():
         raise InputError(file, f"empty {what}", episode, line, kind="empty_instruction")
     return text.strip()
+
+
+def _kind(value: Any) -> str:
+    return {dict: "an object", list: "a list", str: "a string", bool: "a boolean", int: "an integer",
+            float: "a number", type(None): "null"}.get(type(value), type(value).__name__)
+
+
+def shorten(value: Any, limit: int = 60) -> str:
+    r = repr(value)
+    return r if len(r) <= limit else r[:limit] + "..."
+
+
+def _check_unicode(text: str, what: str, file: str, episode: str | None, line: int | None) -> None:
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError as e:
+        raise InputError(file, f"{what} is not valid Unicode (lone surrogate at character {e.start})", episode, line,
+                         kind="invalid_record") from None
+
+
+def check_id(value: Any, what: str, file: str, episode: str | None = None, line: int | None = None) -> str:
+    """An id field (episode, video, trajectory): a string or an integer, as a string."""
+    if isinstance(value, bool) or not isinstance(value, str | int):
+        raise InputError(file, f"{what} must be a string or an integer, got {_kind(value)} {shorten(value)}", episode,
+                         line, kind="invalid_record")
+    if isinstance(value, int):
+        return str(value)
+    _check_unicode(value, what, file, episode, line)
+    return value
+
+
+def check_vector(value: Any, n: int, what: str, file: str, episode: str | None = None,
+                 line: int | None = None) -> list[float]:
+    """A list of ``n`` finite numbers (a position, a quaternion); NaN and inf are refused."""
+    if (not isinstance(value, list) or len(value) != n
+            or any(isinstance(v, bool) or not isinstance(v, int | float) for v in value)):
+        raise InputError(file, f"{what} must be a list of {n} numbers, got {shorten(value)}", episode, line,
+                         kind="invalid_record")
+    out = [float(v) for v in value]
+    if not all(math.isfinite(v) for v in out):
+        raise InputError(file, f"{what} is not finite: {shorten(value)}", episode, line, kind="non_finite")
+    return out
+
+
+def freeze(value: Any) -> Any:
+    """A hashable stand-in of a JSON value (to group records by it, whatever it holds)."""
+    if isinstance(value, list):
+        return ("list", *(freeze(v) for v in value))
+    if isinstance(value, dict):
+        return ("dict", *sorted((str(k), freeze(v)) for k, v in value.items()))
+    if isinstance(value, float) and value != value:
+        return ("nan",)
+    return (type(value).__name__, value)

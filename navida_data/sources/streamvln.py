@@ -19,7 +19,7 @@ from navida_data.actions import Action, Units
 from navida_data.errors import ConfigError, InputError
 from navida_data.sources.base import Episode, Group, Loaded, PlannedSource, fingerprint_file
 from navida_data.sources.frames import FrameCheck, fit_frames, list_numbered, read_frames, safe_dir
-from navida_data.sources.records import check_actions, check_text, load_json, require
+from navida_data.sources.records import check_actions, check_id, check_text, freeze, load_json, require, shorten
 
 FRAME_RE = re.compile(r"(\d+)\.(?:jpe?g|png)")
 
@@ -59,13 +59,13 @@ def convert_actions(raw: Any, file: str, episode: str) -> list[int]:
     if not isinstance(raw, list) or not raw:
         raise InputError(file, "actions must be a non-empty list", episode, kind="invalid_record")
     if raw[0] != -1:
-        raise InputError(file, f"actions[0] is {raw[0]!r}, expected the -1 placeholder of the StreamVLN layout",
+        raise InputError(file, f"actions[0] is {shorten(raw[0])}, expected the -1 placeholder of the StreamVLN layout",
                          episode, kind="invalid_record")
     rest = list(raw[1:])
     if Action.STOP in rest:
         i = rest.index(Action.STOP) + 1
-        raise InputError(file, f"STOP (0) recorded at index {i}; the StreamVLN layout never records STOP", episode,
-                         kind="unknown_action")
+        raise InputError(file, f"STOP (0) recorded at index {i} of actions; the StreamVLN layout never records STOP",
+                         episode, kind="unknown_action")
     return check_actions(rest + [int(Action.STOP)], file, episode)
 
 
@@ -90,16 +90,18 @@ class StreamVLNSource(PlannedSource):
             raise InputError(file, f"expected a JSON list of episodes, got {type(doc).__name__}", kind="invalid_json")
         for i, rec in enumerate(doc):
             if not isinstance(rec, dict):
-                yield InputError(file, f"entry {i} is not a JSON object", kind="invalid_record")
+                yield InputError(file, f"entry {i} is not a JSON object", f"#{i}", kind="invalid_record")
                 continue
-            e = Entry(file, i, rec)
+            raw_id = rec.get("id")
+            label = str(raw_id) if isinstance(raw_id, str | int) and not isinstance(raw_id, bool) else f"#{i}"
             try:
-                require(rec, ("id", "video", "instructions", "actions"), file, e.episode_id, None)
+                require(rec, ("id", "video", "instructions", "actions"), file, label, None)
+                eid = check_id(rec["id"], "id", file, f"#{i}")
+                video = check_id(rec["video"], "video", file, eid)
             except InputError as err:
                 yield err
                 continue
-            sig = tuple(rec["actions"]) if isinstance(rec["actions"], list) else repr(rec["actions"])
-            yield e.episode_id, str(rec["video"]), sig, e
+            yield eid, video, freeze(rec["actions"]), Entry(file, i, rec)
 
     def load_group(self, task: Group) -> Loaded:
         entries: list[Entry] = list(task.entries)
@@ -107,8 +109,9 @@ class StreamVLNSource(PlannedSource):
         file, eid = first.file, first.episode_id
         try:
             actions = convert_actions(first.record["actions"], file, eid)
-            d = safe_dir(self.cfg.root, str(first.record["video"]), file, eid) / "rgb"
-            found = list_numbered(d, FRAME_RE, file, eid)
+            video = str(first.record["video"])
+            d = safe_dir(self.cfg.root, video, file, eid, "video") / "rgb"
+            found = list_numbered(d, FRAME_RE, file, eid, f"video {video!r}")
             if len(found) != len(actions):
                 raise InputError(file, f"{len(found)} frames in {d} for {len(actions)} actions entries; the StreamVLN "
                                  f"layout needs len(actions) == len(frames)", eid, kind="frame_count")

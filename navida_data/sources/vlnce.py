@@ -15,6 +15,7 @@ taken at that frame and must agree with the gt actions.
 from __future__ import annotations
 
 import json
+import math
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -25,7 +26,7 @@ from navida_data.actions import Pose, Units, rollout, yaw_from_quaternion
 from navida_data.errors import ConfigError, InputError
 from navida_data.sources.base import Episode, Frame, Group, Loaded, PlannedSource, fingerprint_file
 from navida_data.sources.frames import FrameCheck, fit_frames, list_numbered, read_frames, safe_dir
-from navida_data.sources.records import check_actions, check_text, load_json
+from navida_data.sources.records import check_actions, check_id, check_text, check_vector, freeze, load_json, shorten
 
 NAVIDA_FRAME = re.compile(r"frame_(\d+)\.jpe?g")
 JANUS_FRAME = re.compile(r"step_(\d+)_(move_forward|turn_left|turn_right|stop)\.png")
@@ -111,33 +112,62 @@ class VLNCESource(PlannedSource):
             raise InputError(str(self.cfg.gt), "expected an object mapping episode ids to ground truth",
                              kind="invalid_json")
         for i, ep in enumerate(doc["episodes"]):
-            if not isinstance(ep, dict) or "episode_id" not in ep:
-                yield InputError(file, f"episode entry {i} has no episode_id", kind="invalid_record")
+            try:
+                item = self._episode(i, ep, gt, file)
+            except InputError as e:
+                yield e
                 continue
-            eid = str(ep["episode_id"])
-            ins = ep.get("instruction") or {}
-            lang = ins.get("language") or ep.get("language") or R2R_LANGUAGE
-            if lang != R2R_LANGUAGE and self.cfg.languages and lang not in self.cfg.languages:
-                yield InputError(file, f"language {lang} not in --languages {','.join(self.cfg.languages)}", eid,
-                                 kind="filtered_language")
-                continue
-            missing = [k for k in ("trajectory_id", "start_position", "start_rotation", "scene_id") if k not in ep]
-            if missing:
-                yield InputError(file, f"missing field(s) {missing}", eid, kind="invalid_record")
-                continue
-            g = gt.get(eid)
-            if not isinstance(g, dict):
-                yield InputError(str(self.cfg.gt), "no ground truth for the episode", eid, kind="missing_gt")
-                continue
-            goals = ep.get("goals") or [{}]
-            item = VLNCEEpisode(file, eid, str(ep["trajectory_id"]), str(ep["scene_id"]), ep["start_position"],
-                                ep["start_rotation"], ins.get("instruction_text"), lang,
-                                str(ins.get("instruction_id", eid)), (ep.get("info") or {}).get("geodesic_distance"),
-                                goals[0].get("position"), g)
-            acts = g.get("actions")
-            sig = (tuple(acts) if isinstance(acts, list) else repr(acts),
-                   tuple(ep["start_position"]), tuple(ep["start_rotation"]))
-            yield eid, f"{self.cfg.split}-traj{ep['trajectory_id']}", sig, item
+            acts = item.gt.get("actions") if item.gt is not None else None
+            sig = (freeze(acts), tuple(item.start_position), tuple(item.start_rotation))
+            yield item.episode_id, f"{self.cfg.split}-traj{item.trajectory_id}", sig, item
+
+    def _episode(self, i: int, ep: Any, gt: dict[str, Any], file: str) -> VLNCEEpisode:
+        """One entry of ``episodes``, its fields checked (the rest is checked with its gt on a worker)."""
+        if not isinstance(ep, dict) or "episode_id" not in ep:
+            raise InputError(file, f"episode entry {i} has no episode_id", f"#{i}", kind="invalid_record")
+        eid = check_id(ep["episode_id"], "episode_id", file, f"#{i}")
+        ins = ep.get("instruction")
+        if ins is None:
+            ins = {}
+        if not isinstance(ins, dict):
+            raise InputError(file, f"instruction must be an object, got {shorten(ins)}", eid, kind="invalid_record")
+        lang = ins.get("language") or ep.get("language") or R2R_LANGUAGE
+        if not isinstance(lang, str):
+            raise InputError(file, f"instruction language must be a string, got {shorten(lang)}", eid,
+                             kind="invalid_record")
+        if lang != R2R_LANGUAGE and self.cfg.languages and lang not in self.cfg.languages:
+            raise InputError(file, f"language {lang} not in --languages {','.join(self.cfg.languages)}", eid,
+                             kind="filtered_language")
+        missing = [k for k in ("trajectory_id", "start_position", "start_rotation", "scene_id") if k not in ep]
+        if missing:
+            raise InputError(file, f"missing field(s) {missing}", eid, kind="invalid_record")
+        trajectory = check_id(ep["trajectory_id"], "trajectory_id", file, eid)
+        scene = check_id(ep["scene_id"], "scene_id", file, eid)
+        position = check_vector(ep["start_position"], 3, "start_position", file, eid)
+        rotation = check_vector(ep["start_rotation"], 4, "start_rotation", file, eid)
+        info = ep.get("info")
+        if info is None:
+            info = {}
+        if not isinstance(info, dict):
+            raise InputError(file, f"info must be an object, got {shorten(info)}", eid, kind="invalid_record")
+        geodesic = info.get("geodesic_distance")
+        if geodesic is not None and (isinstance(geodesic, bool) or not isinstance(geodesic, int | float)
+                                     or not math.isfinite(geodesic)):
+            raise InputError(file, f"info.geodesic_distance must be a finite number, got {shorten(geodesic)}", eid,
+                             kind="invalid_record")
+        goals = ep.get("goals") or [{}]
+        if not isinstance(goals, list) or not isinstance(goals[0], dict):
+            raise InputError(file, f"goals must be a list of objects, got {shorten(goals)}", eid,
+                             kind="invalid_record")
+        goal = goals[0].get("position")
+        if goal is not None:
+            goal = check_vector(goal, 3, "goals[0].position", file, eid)
+        g = gt.get(eid)
+        if not isinstance(g, dict):
+            raise InputError(str(self.cfg.gt), "no ground truth for the episode", eid, kind="missing_gt")
+        iid = ins.get("instruction_id", eid)
+        return VLNCEEpisode(file, eid, trajectory, scene, position, rotation, ins.get("instruction_text"), lang,
+                            check_id(iid, "instruction.instruction_id", file, eid), geodesic, goal, g)
 
     def _check_gt(self, ep: VLNCEEpisode) -> list[int]:
         gt_file = str(self.cfg.gt)
@@ -146,15 +176,15 @@ class VLNCESource(PlannedSource):
         actions = check_actions(ep.gt.get("actions"), gt_file, ep.episode_id)
         n_fwd = actions.count(1)
         locs = ep.gt.get("locations")
-        if ep.gt.get("forward_steps", n_fwd) != n_fwd:
-            raise InputError(gt_file, f"forward_steps {ep.gt.get('forward_steps')} != {n_fwd} FORWARD actions",
+        steps = ep.gt.get("forward_steps", n_fwd)
+        if isinstance(steps, bool) or not isinstance(steps, int) or steps != n_fwd:
+            raise InputError(gt_file, f"forward_steps {shorten(steps)} != {n_fwd} FORWARD actions",
                              ep.episode_id, kind="invalid_gt")
         if not isinstance(locs, list) or len(locs) != n_fwd + 1:
             raise InputError(gt_file, f"{len(locs) if isinstance(locs, list) else 'no'} locations for {n_fwd} "
-                             f"forward steps (expected forward_steps + 1)", ep.episode_id, kind="invalid_gt")
-        if len(ep.start_rotation) != 4 or len(ep.start_position) != 3:
-            raise InputError(ep.file, "start_position must be x, y, z and start_rotation x, y, z, w", ep.episode_id,
-                             kind="invalid_record")
+                             f"FORWARD actions (expected forward_steps + 1)", ep.episode_id, kind="invalid_gt")
+        for k, loc in enumerate(locs):
+            check_vector(loc, 3, f"locations[{k}]", gt_file, ep.episode_id)
         return actions
 
     def _frames(self, eps: list[VLNCEEpisode], actions: list[int]) -> list[Frame]:
@@ -163,7 +193,7 @@ class VLNCESource(PlannedSource):
         first = eps[0]
         d = None
         for ep in eps:
-            cand = safe_dir(root, ep.episode_id, first.file, ep.episode_id)
+            cand = safe_dir(root, ep.episode_id, first.file, ep.episode_id, "episode_id")
             if cand.is_dir():
                 d = cand
                 break
@@ -172,7 +202,7 @@ class VLNCESource(PlannedSource):
                              first.episode_id, kind="missing_frames")
         names = {p.name for p in d.iterdir()}
         if any(JANUS_FRAME.fullmatch(n) for n in names):
-            found = list_numbered(d, JANUS_FRAME, first.file, first.episode_id)
+            found = list_numbered(d, JANUS_FRAME, first.file, first.episode_id, f"episode_id {first.episode_id!r}")
             for k, (_, p, m) in enumerate(found):
                 want = actions[k] if k < len(actions) else None
                 got = JANUS_ACTIONS[m.group(2)]
@@ -180,7 +210,7 @@ class VLNCESource(PlannedSource):
                     raise InputError(first.file, f"frame {p.name} says {m.group(2)} but gt action {k} is {want}; "
                                      f"frames and gt disagree", first.episode_id, kind="frames_disagree")
         else:
-            found = list_numbered(d, NAVIDA_FRAME, first.file, first.episode_id)
+            found = list_numbered(d, NAVIDA_FRAME, first.file, first.episode_id, f"episode_id {first.episode_id!r}")
         frames = read_frames([p for _, p, _ in found], root, first.file, first.episode_id, self.cfg.check)
         return fit_frames(frames, len(actions), first.file, first.episode_id, str(d))
 

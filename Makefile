@@ -9,7 +9,7 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test,train]'
+	$(BIN)/pip install --quiet -e '.[test,train,ray]'
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -35,4 +35,4 @@ smoke: $(STAMP)
 	bash ../shared/checks/smoke.sh
 
 clean:
-	rm -rf shards stats.png .pytest_cache .hypothesis
+	rm -rf shards stats.png report .pytest_cache .hypothesis

@@ -82,6 +82,9 @@ class NavidaSource(PlannedSource):
                 continue
             yield eid, video, freeze(rec["actions"]), Line(file, no, eid, video, rec["instruction"], rec["actions"])
 
+    def frame_dirs(self, task: Group) -> list[Path]:
+        return [self.cfg.images / task.entries[0].video_id]
+
     def load_group(self, task: Group) -> Loaded:
         lines: list[Line] = list(task.entries)
         first = lines[0]

@@ -103,6 +103,9 @@ class StreamVLNSource(PlannedSource):
                 continue
             yield eid, video, freeze(rec["actions"]), Entry(file, i, rec)
 
+    def frame_dirs(self, task: Group) -> list[Path]:
+        return [self.cfg.root / str(task.entries[0].record["video"]) / "rgb"]
+
     def load_group(self, task: Group) -> Loaded:
         entries: list[Entry] = list(task.entries)
         first = entries[0]

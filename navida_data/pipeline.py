@@ -137,8 +137,28 @@ class VLNCEIngest(ImageChecks):
     forward_m: Annotated[float, Field(gt=0.0)] | None = None
 
 
+class McapIngest(ImageChecks):
+    """Robot logs; ``logs`` are MCAP files or rosbag2 directories (checked by the source)."""
+
+    source: Literal["mcap"]
+    logs: Annotated[list[Annotated[str, Field(min_length=1)]], Field(min_length=1)]
+    image_topic: Annotated[str, Field(min_length=1)] | None = None
+    pose_topic: Annotated[str, Field(min_length=1)] | None = None
+    pose_fields: Annotated[list[Annotated[str, Field(min_length=1)]], Field(min_length=3, max_length=3)] | None = None
+    clock: Literal["auto", "header", "log"] | None = None
+    instruction: Annotated[str, Field(min_length=1)] | None = None
+    instruction_topic: Annotated[str, Field(min_length=1)] | None = None
+    forward_m: Annotated[float, Field(gt=0.0)] | None = None
+    turn_deg: Annotated[float, Field(gt=0.0, le=180.0)] | None = None
+    max_gap_s: Annotated[float, Field(gt=0.0)] | None = None
+    max_deviation_m: Annotated[float, Field(gt=0.0)] | None = None
+    split: Annotated[str, Field(min_length=1)] | None = None
+    jpeg_quality: Annotated[int, Field(ge=1, le=100)] | None = None
+
+
 SOURCES: dict[str, type[IngestSection]] = {
-    "synthetic": SyntheticIngest, "navida": NavidaIngest, "streamvln": StreamVLNIngest, "vlnce": VLNCEIngest}
+    "synthetic": SyntheticIngest, "navida": NavidaIngest, "streamvln": StreamVLNIngest, "vlnce": VLNCEIngest,
+    "mcap": McapIngest}
 """``[ingest] source = NAME`` -> the model of that source's ``[ingest]`` table."""
 
 

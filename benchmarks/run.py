@@ -23,6 +23,7 @@ from rich.table import Table
 os.environ.setdefault("NAVIDA_NO_PROGRESS", "1")
 
 from bench_loader import append_results, bench_loader  # noqa: E402  (beside this file)
+from bench_mcap import bench_accuracy, bench_mcap  # noqa: E402  (beside this file)
 
 from navida_data.actions import Pose  # noqa: E402
 from navida_data.hpac import HPACConfig, chunk_episode  # noqa: E402
@@ -111,6 +112,8 @@ def main() -> None:
         results["hpac"] = bench_hpac()
         results["loader"] = bench_loader(tmp)
         append_results(results["loader"])
+        results["mcap_ingest_vs_reader"] = bench_mcap(tmp, 20 if args.quick else 200)
+        results["mcap_recovered_actions"] = bench_accuracy(50 if args.quick else 200)
         if not args.quick:
             results["default_build"] = bench_build(tmp)
     finally:

@@ -39,8 +39,10 @@ from navida_data.shards import (
 )
 from navida_data.sources.base import Episode, Loaded, Source, TaskSize, single_threaded_cv2
 
-NOT_COUNTED_AS_REJECTS = frozenset({"filtered_language", "filtered_min_actions", "frames_not_released"})
-"""Reject kinds that are selections asked for (e.g. --languages), not bad input: they are listed
+NOT_COUNTED_AS_REJECTS = frozenset({"filtered_language", "filtered_min_actions", "frames_not_released", "no_motion"})
+"""Reject kinds that are selections asked for (--languages, --min-actions), known properties of
+released data (a StreamVLN entry whose frame folder was never shipped) or not episodes at all (a
+robot log's stretch without motion), not bad input: they are listed
 in rejects.jsonl so every input episode is accounted for, but not held against
 --max-reject-fraction."""
 

@@ -147,9 +147,10 @@ def test_episode_page_shows_instructions_actions_chunks_path_and_samples(report:
     assert [int(s) for _, s in cells] == list(range(traj["num_frames"]))
     assert html.count('class="act a1"') == traj["actions"].count(1)
     chunks = pq.read_table(synth_dataset / "chunks", filters=[("episode_id", "=", eid)]).to_pylist()
-    for row in chunks:
-        spans = re.findall(rf'class="chunk {row["task"]} c\d[^"]*" style="grid-column:(\d+) / span (\d+);', html)
-        assert [(int(a) - 2, int(b)) for a, b in spans] == [(c["start_step"], c["num_atomic"]) for c in row["chunks"]]
+    for task in ("vln", "ids"):  # every chunking of the episode (one per record when chunked per record)
+        spans = re.findall(rf'class="chunk {task} c\d[^"]*" style="grid-column:(\d+) / span (\d+);', html)
+        want = [(c["start_step"], c["num_atomic"]) for r in chunks if r["task"] == task for c in r["chunks"]]
+        assert sorted((int(a) - 2, int(b)) for a, b in spans) == sorted(want)
     assert html.count('<line class="head"') == len(traj["poses"])
     ids = pq.read_table(synth_dataset / "ids", filters=[("episode_id", "=", eid)])
     vln = pq.read_table(synth_dataset / "vln", filters=[("episode_id", "=", eid)])
@@ -200,19 +201,26 @@ def test_only_the_row_groups_of_chosen_episodes_are_read(tmp_path: Path, monkeyp
     pf = pq.ParquetFile(frames_file)
     assert pf.metadata.num_row_groups >= 4  # one per episode at least
     eid = "synth-s2-000002"
+    ep_groups = [g for g in range(pf.metadata.num_row_groups)
+                 if eid in pf.read_row_group(g, columns=["episode_id"]).column(0).to_pylist()]
+    assert len(ep_groups) < pf.metadata.num_row_groups
     read: list[int] = []
-    orig = pq.ParquetFile.read_row_groups
+    orig, orig_one = pq.ParquetFile.read_row_groups, pq.ParquetFile.read_row_group
 
     def spy(self, row_groups, *a, **kw):  # type: ignore[no-untyped-def]
         if self.schema_arrow.get_field_index("image") >= 0:
             read.extend(row_groups)
         return orig(self, row_groups, *a, **kw)
 
+    def spy_one(self, i, *a, **kw):  # type: ignore[no-untyped-def]
+        if self.schema_arrow.get_field_index("image") >= 0:
+            read.append(i)
+        return orig_one(self, i, *a, **kw)
+
     monkeypatch.setattr(pq.ParquetFile, "read_row_groups", spy)
+    monkeypatch.setattr(pq.ParquetFile, "read_row_group", spy_one)
     out = tmp_path / "r"
     build_report(d, out, ReportConfig(episode_ids=(eid,)))
-    ep_groups = [g for g in range(pf.metadata.num_row_groups)
-                 if eid in pf.read_row_group(g, columns=["episode_id"]).column(0).to_pylist()]
     assert sorted(read) == ep_groups
     n = pq.read_table(d / "trajectories", filters=[("episode_id", "=", eid)]).column("num_frames")[0].as_py()
     assert len(list((out / "thumbs").rglob("*.jpg"))) == n
@@ -237,6 +245,8 @@ def test_episode_choice_is_seeded_complete_and_covers_splits(sizes: list[int], n
 def test_seed_changes_the_choice_and_ids_pick_episodes() -> None:
     index = refs([("train", 40), ("val", 10)])
     assert choose_episodes(index, 5, 0) != choose_episodes(index, 5, 1)
+    big = choose_episodes(refs([("train", 220), ("val", 20)]), 50, 0)  # proportional, every split shown
+    assert sum(r.split == "val" for r in big) == 4
     assert [r.episode_id for r in choose_episodes(index, 5, 0, ["val-003", "train-001"])] == ["train-001", "val-003"]
     with pytest.raises(DatasetError, match="no trajectory with id 'nope'"):
         choose_episodes(index, 5, 0, ["nope"])

@@ -9,7 +9,7 @@ from navida_data.errors import ConfigError
 from navida_data.sources.base import DEFAULT_MAX_PIXELS, Source
 from navida_data.sources.frames import FrameCheck
 
-KNOWN = ("synthetic", "navida", "streamvln", "vlnce")
+KNOWN = ("synthetic", "navida", "streamvln", "vlnce", "mcap")
 PATHS = {"annotations", "images", "root", "episodes", "gt", "frames"}
 
 
@@ -24,6 +24,8 @@ def make(kind: str | None, spec: dict[str, Any], where: str, base: Path = Path("
         except TypeError as e:
             raise ConfigError(f"{where}: {e}") from e
     spec = {k: (base / Path(v) if k in PATHS and v is not None else v) for k, v in spec.items()}
+    if "logs" in spec:  # a list of paths
+        spec["logs"] = tuple(base / Path(v) for v in spec["logs"])
     check = FrameCheck(int(spec.pop("max_pixels", DEFAULT_MAX_PIXELS)), bool(spec.pop("verify_images", True)))
     try:
         if kind == "navida":
@@ -40,6 +42,12 @@ def make(kind: str | None, spec: dict[str, Any], where: str, base: Path = Path("
             if "languages" in spec:
                 spec["languages"] = tuple(spec["languages"])
             return VLNCESource(VLNCEConfig(check=check, **spec))
+        if kind == "mcap":
+            from navida_data.sources.mcap import McapConfig, McapSource
+
+            if spec.get("pose_fields") is not None:
+                spec["pose_fields"] = tuple(spec["pose_fields"])
+            return McapSource(McapConfig(check=check, **spec))
     except TypeError as e:
         raise ConfigError(f"{where}: {e}") from e
     raise ConfigError(f"{where}: unknown source {kind!r}; known: {list(KNOWN)}")

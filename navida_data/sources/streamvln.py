@@ -19,7 +19,7 @@ from navida_data.actions import Action, Units
 from navida_data.errors import ConfigError, InputError
 from navida_data.sources.base import Episode, Group, Loaded, PlannedSource, fingerprint_file
 from navida_data.sources.frames import FrameCheck, fit_frames, list_numbered, read_frames, safe_dir
-from navida_data.sources.records import check_actions, check_text, load_json, require
+from navida_data.sources.records import check_actions, check_id, check_text, freeze, load_json, require, shorten
 
 FRAME_RE = re.compile(r"(\d+)\.(?:jpe?g|png)")
 
@@ -64,13 +64,13 @@ def convert_actions(raw: Any, file: str, episode: str) -> list[int]:
     if not isinstance(raw, list) or not raw:
         raise InputError(file, "actions must be a non-empty list", episode, kind="invalid_record")
     if raw[0] != -1:
-        raise InputError(file, f"actions[0] is {raw[0]!r}, expected the -1 placeholder of the StreamVLN layout",
+        raise InputError(file, f"actions[0] is {shorten(raw[0])}, expected the -1 placeholder of the StreamVLN layout",
                          episode, kind="invalid_record")
     rest = list(raw[1:])
     if Action.STOP in rest:
         i = rest.index(Action.STOP) + 1
-        raise InputError(file, f"STOP (0) recorded at index {i}; the StreamVLN layout never records STOP", episode,
-                         kind="unknown_action")
+        raise InputError(file, f"STOP (0) recorded at index {i} of actions; the StreamVLN layout never records STOP",
+                         episode, kind="unknown_action")
     return check_actions(rest + [int(Action.STOP)], file, episode)
 
 
@@ -96,21 +96,23 @@ class StreamVLNSource(PlannedSource):
             raise InputError(file, f"expected a JSON list of episodes, got {type(doc).__name__}", kind="invalid_json")
         for i, rec in enumerate(doc):
             if not isinstance(rec, dict):
-                yield InputError(file, f"entry {i} is not a JSON object", kind="invalid_record")
+                yield InputError(file, f"entry {i} is not a JSON object", f"#{i}", kind="invalid_record")
                 continue
-            e = Entry(file, i, rec)
+            raw_id = rec.get("id")
+            label = str(raw_id) if isinstance(raw_id, str | int) and not isinstance(raw_id, bool) else f"#{i}"
             try:
-                require(rec, ("id", "video", "instructions", "actions"), file, e.episode_id, None)
+                require(rec, ("id", "video", "instructions", "actions"), file, label, None)
+                eid = check_id(rec["id"], "id", file, f"#{i}")
+                video = check_id(rec["video"], "video", file, eid)
             except InputError as err:
                 yield err
                 continue
             acts = rec["actions"]
             if isinstance(acts, list) and len(acts) < self.cfg.min_actions:
                 yield InputError(file, f"{len(acts)} actions entries, fewer than --min-actions {self.cfg.min_actions} "
-                                 f"(StreamVLN's loader skips them)", e.episode_id, kind="filtered_min_actions")
+                                 f"(StreamVLN's loader skips them)", eid, kind="filtered_min_actions")
                 continue
-            sig = tuple(acts) if isinstance(acts, list) else repr(acts)
-            yield e.episode_id, str(rec["video"]), sig, e
+            yield eid, video, freeze(acts), Entry(file, i, rec)
 
     def frame_dirs(self, task: Group) -> list[Path]:
         return [self.cfg.root / str(task.entries[0].record["video"]) / "rgb"]
@@ -121,12 +123,13 @@ class StreamVLNSource(PlannedSource):
         file, eid = first.file, first.episode_id
         try:
             actions = convert_actions(first.record["actions"], file, eid)
-            video = safe_dir(self.cfg.root, str(first.record["video"]), file, eid)
-            if not video.exists():  # released sets annotate episodes whose frames were never shipped
-                raise InputError(file, f"no frame folder {video}: the entry's frames are not in this release",
-                                 eid, kind="frames_not_released")
-            d = video / "rgb"
-            found = list_numbered(d, FRAME_RE, file, eid)
+            video = str(first.record["video"])
+            vdir = safe_dir(self.cfg.root, video, file, eid, "video")
+            if not vdir.exists():  # released sets annotate episodes whose frames were never shipped
+                raise InputError(file, f"no frame folder {vdir} (video {video!r}): the entry's frames are not in this "
+                                 f"release", eid, kind="frames_not_released")
+            d = vdir / "rgb"
+            found = list_numbered(d, FRAME_RE, file, eid, f"video {video!r}")
             if len(found) != len(actions):
                 raise InputError(file, f"{len(found)} frames in {d} for {len(actions)} actions entries; the StreamVLN "
                                  f"layout needs len(actions) == len(frames)", eid, kind="frame_count")

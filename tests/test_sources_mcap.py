@@ -307,3 +307,16 @@ def test_decoders_for_idl_custom_and_empty_schemas():
         decoder_for(ch, Schema(id=1, name="my_msgs/msg/Waypoint", encoding="ros2msg", data=b""))
     with pytest.raises(Unsupported, match="message encoding"):
         decoder_for(Channel(id=2, topic="/p", message_encoding="protobuf", schema_id=1, metadata={}), None)
+
+
+def test_clock_option_and_a_fixed_instruction(tmp_path):
+    log = tmp_path / "robot.mcap"
+    d = write_log(log, "cdr_odom")
+    src, _, rows, _ = ingest(tmp_path, log, clock="log", instruction="Go to the kitchen.")
+    assert src.plans[0].clock == "log" and [r["actions"] for r in rows] == list(TRUTH)
+    assert [r["timestamps_ns"] for r in rows] == d.anchors_ns  # the generated log times = its stamps
+    assert all(r["instructions"][0]["text"] == "Go to the kitchen." for r in rows)
+    planar = tmp_path / "planar.mcap"
+    write_log(planar, "planar_json")
+    with pytest.raises(InputError, match="without a header stamp; use --clock log"):
+        McapSource(McapConfig((planar,), pose_fields=("x", "y", "theta"), clock="header")).tasks()

@@ -1,4 +1,5 @@
-"""``export``: a dataset in the formats trainers read (``navida-jsonl``, ``messages``)."""
+"""``export``: a dataset in the formats trainers read (``navida-jsonl``, ``messages``), and one episode as a
+Rerun recording (``rerun``)."""
 
 from __future__ import annotations
 
@@ -7,10 +8,11 @@ from typing import Annotated
 
 import typer
 
+from navida_data.cli import site
 from navida_data.cli.options import DatasetDir
 from navida_data.cli.render import console, kv_table
 
-app = typer.Typer(help="Export a dataset in the formats trainers read.", no_args_is_help=True)
+app = typer.Typer(help="Export a dataset in the formats trainers read, or one episode to Rerun.", no_args_is_help=True)
 
 ExportOut = Annotated[Path, typer.Option("--out", "-o", help="Export directory to write (new or empty).",
                                          show_default=False)]
@@ -42,3 +44,7 @@ def messages(dataset: DatasetDir, out: ExportOut, configs: Configs = "vln,ids", 
              overwrite: ReplaceExport = False) -> None:
     """Qwen2.5-VL chat messages as NaVIDA assembles them at training time, JSONL plus images."""
     _run("messages", dataset, out, configs, relative_paths, overwrite)
+
+
+app.command("rerun", epilog="Example: navida-data export rerun shards --episode synth-s0-000000 "
+            "--out ep.rrd")(site.export_rerun)

@@ -9,9 +9,12 @@ robot log) has one record per input episode, instruction index 0.
 
 from __future__ import annotations
 
+from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
 
+from navida_data import layout
+from navida_data.errors import ConfigError
 from navida_data.hpac import TASKS, Chunk, HPACConfig, IdsPer, chunk_episode, record_key
 from navida_data.schemas import to_table
 from navida_data.shards import FileRecord, ShardWriter, read_shard
@@ -65,21 +68,28 @@ def chunk_to_dict(c: Chunk) -> dict[str, Any]:
             "sub_actions": [{"action": s.action, "count": s.count} for s in c.sub_actions]}
 
 
-def chunk_shard(root: Path, shard: int, cfg: HPACConfig) -> tuple[dict[str, list[FileRecord]], dict[str, int]]:
+def chunk_shard(root: Path, shard: int, cfg: HPACConfig,
+                table: str = "chunks") -> tuple[dict[str, list[FileRecord]], dict[str, int]]:
     traj = read_shard(root, "trajectories", shard,
                       columns=["episode_id", "source_episode_ids", "instructions", "actions"]).to_pylist()
     rows: list[dict[str, Any]] = []
     for r in traj:
         rows.extend(chunk_rows(r, cfg))
-    with ShardWriter(root, "chunks", shard) as w:
+    with ShardWriter(root, table, shard, schema_name="chunks") as w:
         w.write(to_table(rows, "chunks"))
     counts = {f"{t}_chunks": sum(len(r["chunks"]) for r in rows if r["task"] == t) for t in TASKS}
     counts["episodes"] = len(traj)
     counts["records"] = sum(1 for r in rows if r["task"] == "vln")
-    return {"chunks": w.records}, counts
+    return {table: w.records}, counts
 
 
 def run_chunk(root: Path, cfg: HPACConfig, engine: EngineLike = None,
-        *, workers: int | None = None) -> dict[str, Any]:
-    """``workers`` is a shorthand for a local engine with that many processes."""
-    return run_stage(root, "chunk", cfg, chunk_shard, engine if workers is None else workers, "chunk")
+        *, workers: int | None = None, name: str = "") -> dict[str, Any]:
+    """``workers`` is a shorthand for a local engine with that many processes. ``name`` makes a
+    named chunking (stage ``chunk_<name>``, table ``chunks_<name>``) beside the default one, for
+    samples configs built with ``chunking=name``."""
+    if name and not layout.NAME_RE.match(name):
+        raise ConfigError(f"chunking name {name!r}: use lower-case letters, digits and _")
+    stage = layout.chunk_stage(name)
+    return run_stage(root, stage, cfg, partial(chunk_shard, table=layout.stage_tables(stage)[0]),
+                     engine if workers is None else workers, f"chunk {name}".strip(), upstream=("ingest",))

@@ -30,7 +30,7 @@ from urllib.parse import quote
 
 from navida_data.engine import tracked
 from navida_data.errors import DatasetError
-from navida_data.reader import Reader, ShardFrames
+from navida_data.reader import Reader, ShardFrames, task_of
 from navida_data.shards import read_shard, write_json_atomic
 
 NAVIDA_JSONL = "navida_train_data.jsonl"
@@ -70,7 +70,7 @@ def image_name(episode_id: str, step: int, data: bytes) -> str:
 def user_content(config: str, prompt: str, images: list[str], sample_id: str) -> list[dict[str, str]]:
     """The user turn's content of a sample as the release's convert_example builds it; ``images``
     are the sample's images in prompt order (VLN: history then current; IDS: current, goal)."""
-    if config == "vln":
+    if task_of(config) == "vln":
         parts = prompt.split(VLN_SPLIT)
         if len(parts) < 2 or len(images) < 2:
             raise DatasetError(f"sample {sample_id}: its prompt is not NaVIDA's VLN prompt (no "
@@ -228,7 +228,7 @@ def export_navida_jsonl(root: Path, out: Path, cfg: ExportConfig = ExportConfig(
                history: _History) -> dict[str, Any]:
         eid = str(s.get("source_episode_id") or s["episode_id"])  # the record's input episode
         key = (c, eid, s.get("instruction_index"))
-        if c == "vln":
+        if task_of(c) == "vln":
             refs = [{"episode_id": s["frames"][-1]["episode_id"], "step": t} for t in range(s["start_step"] + 1)]
         else:
             refs = s["frames"]
@@ -240,7 +240,7 @@ def export_navida_jsonl(root: Path, out: Path, cfg: ExportConfig = ExportConfig(
         rec = {"system": s["system_prompt"],
                "conversations": [{"from": "user", "value": s["prompt"], "image": paths},
                                  {"from": "assistant", "value": s["target_text"]}],
-               "action_history": list(earlier), "episode_id": eid, "task type": TASK_TYPE[c]}
+               "action_history": list(earlier), "episode_id": eid, "task type": TASK_TYPE[task_of(c)]}
         earlier.append(s["target_text"])
         return rec
 
@@ -255,6 +255,6 @@ def export_messages(root: Path, out: Path, cfg: ExportConfig = ExportConfig()) -
         paths = images.paths(s["frames"], frames.get(s["frames"], s["sample_id"], i))
         msgs = messages_of(c, s, paths)
         order = [p["image"] for m in msgs for p in m["content"] if p["type"] == "image"]
-        return {"id": s["sample_id"], "task type": TASK_TYPE[c], "messages": msgs, "images": order}
+        return {"id": s["sample_id"], "task type": TASK_TYPE[task_of(c)], "messages": msgs, "images": order}
 
     return _export(root, out, cfg, MESSAGES_JSONL, "export messages", record)

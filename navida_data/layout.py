@@ -19,6 +19,42 @@ STAGE_TABLES = {"ingest": ("trajectories", "frames"), "chunk": ("chunks",), "ids
 DOWNSTREAM = {"ingest": ("chunk", "ids", "vln"), "chunk": ("ids", "vln"), "ids": (), "vln": ()}
 
 
+NAME_RE = re.compile(r"^[a-z0-9][a-z0-9_]*$")
+"""A chunking or samples-config name part (``n1``, ``mcq``, ``r2r``)."""
+NAMED_TABLE_RE = re.compile(r"^(chunks|ids|vln)_[a-z0-9][a-z0-9_]*$")
+"""Named tables beside the default ones: chunkings (``chunks_n1``, stage ``chunk_n1``) and samples
+configs (``ids_mcq``, ``vln_n1``, ``ids_n1_noised``: stage and table share the name)."""
+
+
+def chunk_stage(chunking: str = "") -> str:
+    """The stage of a chunking: ``chunk`` (the default one) or ``chunk_<name>``."""
+    return f"chunk_{chunking}" if chunking else "chunk"
+
+
+def stage_tables(stage: str) -> tuple[str, ...]:
+    """The tables a stage writes, named stages included."""
+    if stage in STAGE_TABLES:
+        return STAGE_TABLES[stage]
+    if stage.startswith("chunk_"):
+        return (f"chunks_{stage[len('chunk_'):]}",)
+    return (stage,)
+
+
+def downstream(stage: str, stages: dict[str, dict[str, object]]) -> tuple[str, ...]:
+    """The stages that depend on ``stage``: the fixed ones and every stage of the manifest's
+    ``stages`` whose recorded upstream includes it, transitively."""
+    out = list(DOWNSTREAM.get(stage, ()))
+    todo = [stage, *out]
+    while todo:
+        s = todo.pop()
+        for name, entry in stages.items():
+            up = entry.get("upstream") if isinstance(entry, dict) else None
+            if isinstance(up, dict) and s in up and name != stage and name not in out:
+                out.append(name)
+                todo.append(name)
+    return tuple(out)
+
+
 def shard_path(root: Path, table: str, shard: int, part: int = 0) -> Path:
     return root / table / SHARD_FILE_PATTERN.format(shard=shard, part=part)
 
@@ -43,4 +79,5 @@ must be added here."""
 
 def is_owned(name: str) -> bool:
     """Whether a top-level entry ``name`` belongs to the dataset (an owned name or its temporary file)."""
-    return TMP_RE.sub("", name) in OWNED
+    base = TMP_RE.sub("", name)
+    return base in OWNED or NAMED_TABLE_RE.match(base) is not None

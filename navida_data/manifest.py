@@ -64,7 +64,18 @@ CARD_CONFIGS = (("ids", "ids"), ("vln", "vln"), ("trajectories", "ingest"), ("fr
 
 def _schema_name(m: dict[str, Any], table: str) -> str:
     embed = m["stages"].get(table, {}).get("config", {}).get("embed_images", False)
-    return f"{table}_embedded" if table in ("ids", "vln") and embed else table
+    if table.startswith("chunks"):
+        return "chunks"
+    base = table.split("_", 1)[0]
+    return f"{base}_embedded" if base in ("ids", "vln") and embed else base
+
+
+def _card_configs(m: dict[str, Any]) -> list[tuple[str, str]]:
+    """(table, stage) of every config of the card: the fixed ones, then the named chunkings and
+    samples configs (``chunks_n1``, ``ids_mcq``, ``vln_n1``) in name order."""
+    named = sorted((layout.stage_tables(s)[0], s) for s in m.get("stages", {})
+                   if layout.NAMED_TABLE_RE.match(layout.stage_tables(s)[0]) and s not in layout.STAGE_TABLES)
+    return [*CARD_CONFIGS, *named]
 
 
 def card_metadata(m: dict[str, Any]) -> dict[str, Any]:
@@ -79,7 +90,7 @@ def card_metadata(m: dict[str, Any]) -> dict[str, Any]:
 
     stages = m.get("stages", {})
     configs, infos = [], []
-    for table, stage in CARD_CONFIGS:
+    for table, stage in _card_configs(m):
         st = stages.get(stage, {})
         if not st.get("complete"):
             continue
@@ -102,7 +113,8 @@ def card_text(m: dict[str, Any]) -> str:
     stages = m.get("stages", {})
     counts = stages.get("ingest", {}).get("counts", {})
     rows = {t: sum(f["rows"] for f in stages.get(s, {}).get("files", {}).get(t, []))
-            for s in layout.STAGES for t in layout.STAGE_TABLES[s]}
+            for s in [*layout.STAGES, *(s for _, s in _card_configs(m)[len(CARD_CONFIGS):])]
+            for t in layout.stage_tables(s)}
     body = [
         "---",
         yaml.safe_dump(card_metadata(m), sort_keys=False, allow_unicode=True).rstrip(),

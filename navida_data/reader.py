@@ -43,6 +43,16 @@ below JPEG's own); the release resizes with Pillow's default filter, bicubic, wh
 approximates (OpenCV and Pillow filters never match bit for bit)."""
 
 SAMPLE_TASKS = ("ids", "vln")
+
+
+def is_samples_config(name: str) -> bool:
+    """``ids``, ``vln``, or a named samples config (``ids_mcq``, ``vln_n1``)."""
+    return name in SAMPLE_TASKS or (layout.NAMED_TABLE_RE.match(name) is not None and not name.startswith("chunks"))
+
+
+def task_of(config: str) -> str:
+    """``ids`` or ``vln``: the task of a samples config."""
+    return config.split("_", 1)[0]
 FRAME_KEY = tuple[str, int]
 
 
@@ -179,17 +189,19 @@ class Reader:
 
     @property
     def configs(self) -> list[str]:
+        """The built samples configs: ``ids``, ``vln``, then named ones (``ids_mcq``, ``vln_n1``, ...)."""
         st = self.manifest["stages"]
-        return [c for c in SAMPLE_TASKS if st.get(c, {}).get("complete")]
+        built = [c for c, e in st.items() if is_samples_config(c) and e.get("complete")]
+        return [c for c in SAMPLE_TASKS if c in built] + sorted(c for c in built if c not in SAMPLE_TASKS)
 
     def _files(self, config: str) -> list[dict[str, Any]]:
         st = self.manifest["stages"].get(config)
-        if config not in SAMPLE_TASKS:
+        if not is_samples_config(config):
             raise DatasetError(f"{self.root}: unknown samples config {config!r}; this dataset has {self.configs}")
         if not st or not st.get("complete"):
-            hint = "build-ids" if config == "ids" else "build-vln"
+            hint = "build-ids" if task_of(config) == "ids" else "build-vln"
             raise DatasetError(f"{self.root}: config {config!r} has not been built; run "
-                               f"`navida-data {hint} {self.root}` first")
+                               f"`navida-data {hint} {self.root}` first (named configs: see its options)")
         return list(st["files"][config])
 
     def num_samples(self, config: str) -> int:
@@ -260,10 +272,10 @@ class Reader:
                             decode_image(b, decode, f"{p}: an image of sample {row['sample_id']}") for b in blobs]
                     yield row
 
-    def _find(self, sample_id: str) -> tuple[str, int, dict[str, Any]]:
-        config = "ids" if ":ids:" in sample_id else "vln" if ":vln:" in sample_id else None
+    def _find(self, sample_id: str, config: str | None = None) -> tuple[str, int, dict[str, Any]]:
+        task = "ids" if ":ids:" in sample_id else "vln" if ":vln:" in sample_id else None
         for c in [config] if config else self.configs:
-            if c not in self.configs:
+            if c not in self.configs or (config is None and task is not None and task_of(c) != task):
                 continue
             for f in self._files(c):
                 p = self.root / f["path"]
@@ -274,17 +286,18 @@ class Reader:
         raise DatasetError(f"{self.root}: no sample with id {sample_id!r} (ids look like "
                            f"'<episode_id>:ids:<record>:<chunk>' or '<episode_id>:vln:<record>:<chunk>')")
 
-    def find_sample(self, sample_id: str) -> tuple[str, int, dict[str, Any]]:
-        """(config, shard, row without images) of ``sample_id``; reads only the id column of each
-        samples file until it is found."""
-        config, shard, row = self._find(sample_id)
+    def find_sample(self, sample_id: str, config: str | None = None) -> tuple[str, int, dict[str, Any]]:
+        """(config, shard, row without images) of ``sample_id`` (in ``config``, else the first config
+        that has it); reads only the id column of each samples file until it is found."""
+        config, shard, row = self._find(sample_id, config)
         row.pop("images", None)
         return config, shard, row
 
-    def sample(self, sample_id: str, *, decode: Decode | bool | None = None) -> dict[str, Any]:
+    def sample(self, sample_id: str, *, decode: Decode | bool | None = None,
+               config: str | None = None) -> dict[str, Any]:
         """One sample by id with its ``images`` (and its ``config``); reads only the frames row
         groups that may hold its episode."""
-        config, shard, row = self._find(sample_id)
+        config, shard, row = self._find(sample_id, config)
         dec = Decode() if decode is True else (decode or None)
         if "images" in row:
             blobs = [im["bytes"] for im in row.pop("images")]

@@ -29,6 +29,13 @@ UPSTREAM = {"chunk": ("ingest",), "ids": ("ingest", "chunk"), "vln": ("ingest", 
 HINTS = {"ingest": "navida-data ingest ...", "chunk": "navida-data chunk DIR"}
 
 
+def hint_of(stage: str) -> str:
+    """The command that makes a named stage."""
+    if stage.startswith("chunk_"):
+        return f"navida-data chunk DIR --name {stage[len('chunk_'):]}"
+    return stage
+
+
 @dataclass(frozen=True)
 class _Job:
     root: Path
@@ -40,7 +47,7 @@ class _Job:
 
 
 def _run_job(job: _Job) -> dict[str, Any]:
-    for t in layout.STAGE_TABLES[job.stage]:  # parts an interrupted run left behind
+    for t in layout.stage_tables(job.stage):  # parts an interrupted run left behind
         remove_shard_files(job.root, t, job.shard)
     files, counts = job.fn(job.root, job.shard, job.params)
     rec = {"key": job.key, "shard": job.shard, "counts": counts,
@@ -64,10 +71,11 @@ def _load_record(root: Path, stage: str, shard: int, key: str) -> dict[str, Any]
     return rec
 
 
-def clear_stage(root: Path, stage: str) -> None:
-    """Remove a stage's outputs and progress, and those of every stage downstream of it."""
-    for s in (stage, *layout.DOWNSTREAM[stage]):
-        for t in layout.STAGE_TABLES[s]:
+def clear_stage(root: Path, stage: str, stages: dict[str, Any] | None = None) -> None:
+    """Remove a stage's outputs and progress, and those of every stage downstream of it (named
+    stages of the manifest's ``stages`` included)."""
+    for s in (stage, *layout.downstream(stage, stages or {})):
+        for t in layout.stage_tables(s):
             shutil.rmtree(root / t, ignore_errors=True)
         shutil.rmtree(root / layout.PROGRESS_DIR / s, ignore_errors=True)
 
@@ -77,28 +85,30 @@ EngineLike = Engine | EngineConfig | int | None
 
 
 def run_stage(root: Path, stage: str, params: Any, fn: ShardFn, engine: EngineLike = None,
-              desc: str | None = None) -> dict[str, Any]:
+              desc: str | None = None, upstream: tuple[str, ...] | None = None) -> dict[str, Any]:
     """Run ``fn`` over every shard of the dataset at ``root``; returns the stage's manifest entry.
+    ``upstream`` names the stages a named stage (``chunk_n1``, ``ids_mcq``) depends on.
     The whole stage holds the dataset's writer lock (see :mod:`navida_data.dataset_dir`)."""
     load_manifest(root)  # a dataset, before anything is created in it
     with dataset_lock(root):
-        return _run_locked(root, stage, params, fn, engine, desc)
+        return _run_locked(root, stage, params, fn, engine, desc, upstream or UPSTREAM[stage])
 
 
 def _run_locked(root: Path, stage: str, params: Any, fn: ShardFn, engine: EngineLike,
-                desc: str | None) -> dict[str, Any]:
+                desc: str | None, needs: tuple[str, ...]) -> dict[str, Any]:
     m = load_manifest(root)
-    upstream = {u: require_stage(m, root, u, HINTS.get(u, u))["key"] for u in UPSTREAM[stage]}
+    upstream = {u: require_stage(m, root, u, HINTS.get(u, hint_of(u)))["key"] for u in needs}
     config = asdict(params) if is_dataclass(params) and not isinstance(params, type) else dict(params)
     key = hashlib.sha256(json.dumps({"stage": stage, "config": config, "upstream": upstream},
                                     sort_keys=True, default=str).encode()).hexdigest()[:16]
     old = m["stages"].get(stage)
     if old is not None and old.get("key") != key:
-        clear_stage(root, stage)
-        for s in (stage, *layout.DOWNSTREAM[stage]):
+        gone = (stage, *layout.downstream(stage, m["stages"]))
+        clear_stage(root, stage, m["stages"])
+        for s in gone:
             m["stages"].pop(s, None)
         save_manifest(root, m)
-    remove_stale_tmp(root, layout.STAGE_TABLES[stage])
+    remove_stale_tmp(root, layout.stage_tables(stage))
     shards = shard_ids(m)
     records: dict[int, dict[str, Any]] = {}
     todo = []
@@ -116,7 +126,7 @@ def _run_locked(root: Path, stage: str, params: Any, fn: ShardFn, engine: Engine
     for rec in ordered:
         for c, v in rec["counts"].items():
             counts[c] = counts.get(c, 0) + v
-    tables = layout.STAGE_TABLES[stage]
+    tables = layout.stage_tables(stage)
     entry = {"complete": True, "key": key, "config": config, "upstream": upstream, "counts": counts,
              "files": {t: [f for rec in ordered for f in rec["files"].get(t, [])] for t in tables}}
     m = load_manifest(root)

@@ -11,6 +11,7 @@ from navida_data.cli.options import DatasetDir, EmbedImages, EngineName, OutDir,
 from navida_data.cli.render import console, stage_summary
 from navida_data.grammar import Style
 from navida_data.hpac import IdsPer
+from navida_data.samples.variants import IdsVariant
 
 StyleOpt = Annotated[Style, typer.Option("--style", help="Text style of the targets.")]
 
@@ -26,6 +27,8 @@ def chunk(
     ids_per: Annotated[IdsPer, typer.Option(
         "--ids-per", help="IDS chunks and triplets per record (one instruction of one input episode, as "
         "NaVIDA's release) or once per trajectory (de-duplicated).")] = IdsPer.record,
+    name: Annotated[str, typer.Option("--name", help="Write a named chunking (e.g. n1) beside the default one; "
+                                      "build samples on it with --chunking NAME.")] = "",
     workers: Workers = 0, engine: EngineName = "local",
 ) -> None:
     """HPAC-chunk every record (one instruction of one input episode), independently for VLN and IDS."""
@@ -35,30 +38,44 @@ def chunk(
 
     entry = run_chunk(dataset, HPACConfig(p=p, n=n, max_units=max_units, seed=seed,
                                           shared_chunking=shared_chunking, ids_per=ids_per),
-                      EngineConfig(engine, workers))
-    stage_summary(f"chunk → {dataset}", entry)
+                      EngineConfig(engine, workers), name=name)
+    stage_summary(f"chunk {name} → {dataset}" if name else f"chunk → {dataset}", entry)
+
+
+Chunking = Annotated[str, typer.Option("--chunking", help="Use the named chunking (from `chunk --name`); writes "
+                                       "the samples config <task>_<name>.")]
 
 
 def build_ids(dataset: DatasetDir, embed_images: EmbedImages = False, style: StyleOpt = Style.navida,
+              chunking: Chunking = "",
+              variant: Annotated[IdsVariant, typer.Option("--variant", help="plain (the release's), mcq (four "
+                                 "options, the answer a letter) or noised (actions noised before chunking); "
+                                 "mcq and noised write configs ids_mcq / ids_noised.")] = IdsVariant.plain,
+              sources: Annotated[str, typer.Option("--sources", help="Comma-separated sources (e.g. r2r,rxr) "
+                                 "that give triplets; the others give VLN only. Writes config ids_<sources>.")] = "",
+              seed: Annotated[int, typer.Option("--seed", help="Seed of the variant's draws.")] = 0,
               workers: Workers = 0, engine: EngineName = "local") -> None:
     """Build IDS triplets (current view, goal view, chunk) from the chunks."""
     from navida_data.engine import EngineConfig
     from navida_data.samples.ids import IDSConfig, run_build_ids
 
-    stage_summary(f"build-ids → {dataset}",
-                  run_build_ids(dataset, IDSConfig(embed_images, style), EngineConfig(engine, workers)))
+    cfg = IDSConfig(embed_images=embed_images, style=style, chunking=chunking, variant=variant,
+                    sources=tuple(x.strip() for x in sources.split(",") if x.strip()), seed=seed)
+    stage_summary(f"build-ids → {dataset} ({cfg.config_name()})",
+                  run_build_ids(dataset, cfg, EngineConfig(engine, workers)))
 
 
 def build_vln(dataset: DatasetDir,
               history: Annotated[int, typer.Option("--history", help="History frames per sample at most.")] = 8,
-              embed_images: EmbedImages = False, style: StyleOpt = Style.navida, workers: Workers = 0,
-              engine: EngineName = "local") -> None:
+              embed_images: EmbedImages = False, style: StyleOpt = Style.navida, chunking: Chunking = "",
+              workers: Workers = 0, engine: EngineName = "local") -> None:
     """Build chunked VLN samples (instruction, history, current view -> chunk)."""
     from navida_data.engine import EngineConfig
     from navida_data.samples.vln import VLNConfig, run_build_vln
 
-    stage_summary(f"build-vln → {dataset}",
-                  run_build_vln(dataset, VLNConfig(embed_images, style, history), EngineConfig(engine, workers)))
+    cfg = VLNConfig(embed_images=embed_images, style=style, history=history, chunking=chunking)
+    stage_summary(f"build-vln → {dataset} ({cfg.config_name()})",
+                  run_build_vln(dataset, cfg, EngineConfig(engine, workers)))
 
 
 def build(pipeline: Annotated[Path, typer.Argument(help="Pipeline config (TOML).", show_default=False)],

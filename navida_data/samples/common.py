@@ -23,14 +23,15 @@ class SampleConfig:
     style: Style = Style.navida
 
 
-def load_inputs(root: Path, shard: int, task: str) -> tuple[list[dict[str, Any]], dict[str, list[dict[str, Any]]]]:
+def load_inputs(root: Path, shard: int, task: str, chunks_table: str = "chunks"
+                ) -> tuple[list[dict[str, Any]], dict[str, list[dict[str, Any]]]]:
     """The shard's trajectory rows and, per row, its ``task`` chunk rows (one per record chunked,
     in record order)."""
     traj = read_shard(root, "trajectories", shard, columns=[
         "episode_id", "source", "split", "trajectory_id", "source_episode_ids", "instructions", "num_frames",
         "actions", "forward_m", "turn_deg"]).to_pylist()
     by_ep: dict[str, list[dict[str, Any]]] = {}
-    for c in read_shard(root, "chunks", shard).to_pylist():
+    for c in read_shard(root, chunks_table, shard).to_pylist():
         if c["task"] == task:
             by_ep.setdefault(c["episode_id"], []).append(c)
     for row in traj:

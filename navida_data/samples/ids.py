@@ -12,10 +12,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from navida_data import layout
 from navida_data.actions import Action, Units
+from navida_data.chunking import chunk_to_dict
+from navida_data.errors import ConfigError
+from navida_data.hpac import HPACConfig, chunk_episode, episode_rng, record_key
+from navida_data.manifest import load_manifest
 from navida_data.reader import ShardFrames
 from navida_data.samples.common import SampleConfig, embed_images, load_inputs, target_fields
 from navida_data.samples.prompts import IDS_PROMPT, SYSTEM_PROMPT
+from navida_data.samples.variants import LETTERS, IdsVariant, mcq_options, mcq_prompt, noise_actions
 from navida_data.schemas import to_table
 from navida_data.shards import FileRecord, ShardWriter
 from navida_data.stage import EngineLike, run_stage
@@ -23,7 +31,31 @@ from navida_data.stage import EngineLike, run_stage
 
 @dataclass(frozen=True)
 class IDSConfig(SampleConfig):
-    pass
+    """chunking: the named chunking to use ("" the default one); variant: plain (the release's),
+    mcq or noised (the paper's ablations, :mod:`navida_data.samples.variants`); sources: make
+    triplets only from trajectories of these sources (a source matches its full name or its last
+    ``/`` part: ``r2r`` matches ``navida/r2r``; empty: all); seed: of the variant's draws.
+    Anything but the defaults writes its own samples config (:meth:`config_name`)."""
+
+    chunking: str = ""
+    variant: IdsVariant = IdsVariant.plain
+    sources: tuple[str, ...] = ()
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for part in (self.chunking, *self.sources):
+            if part and not layout.NAME_RE.match(part):
+                raise ConfigError(f"{part!r} is not a valid chunking or source name (lower-case letters, digits, _)")
+
+    def config_name(self) -> str:
+        """``ids``, or e.g. ``ids_n1``, ``ids_mcq``, ``ids_noised``, ``ids_r2r_rxr``, ``ids_n1_mcq``."""
+        parts = ["ids", self.chunking, "" if self.variant == IdsVariant.plain else self.variant.value,
+                 *sorted(self.sources)]
+        return "_".join(p for p in parts if p)
+
+
+def source_matches(source: str, wanted: tuple[str, ...]) -> bool:
+    return not wanted or source in wanted or source.rsplit("/", 1)[-1] in wanted
 
 
 def is_stop_only(chunk: dict[str, Any]) -> bool:
@@ -53,24 +85,77 @@ def ids_samples(row: dict[str, Any], chunk_rows: list[dict[str, Any]], cfg: Samp
     return out
 
 
+def noised_chunk_rows(row: dict[str, Any], chunk_rows: list[dict[str, Any]], hpac: HPACConfig,
+                      seed: int) -> list[dict[str, Any]]:
+    """The IDS chunk rows re-drawn over noised actions: per record, its actions noised (seeded by
+    (seed, record)) and HPAC-chunked with the chunking's config and the record's own draws."""
+    out = []
+    for crow in chunk_rows:
+        key = record_key(crow["source_episode_id"], crow["instruction_index"])
+        noised = noise_actions(row["actions"], episode_rng(seed, "ids-noise", key))
+        chunks = chunk_episode(noised, key, "ids", hpac)
+        out.append({**crow, "chunks": [chunk_to_dict(c) for c in chunks]})
+    return out
+
+
+def mcq_samples(samples: list[dict[str, Any]], chunk_rows: list[dict[str, Any]], row: dict[str, Any],
+                cfg: IDSConfig) -> tuple[list[dict[str, Any]], int]:
+    """The MCQ form of one row's IDS samples, and how many had too few distinct distractors."""
+    units = Units(row["forward_m"], row["turn_deg"])
+    pools = {(c["source_episode_id"], c["instruction_index"]): [target_fields(ch, units, cfg.style)["target_text"]
+                                                                for ch in c["chunks"]] for c in chunk_rows}
+    out, short = [], 0
+    rngs: dict[tuple[str, int], np.random.Generator] = {}
+    for s in samples:
+        rec = (s["source_episode_id"], s["instruction_index"])
+        rng = rngs.setdefault(rec, episode_rng(cfg.seed, "ids-mcq", record_key(*rec)))
+        got = mcq_options(s["target_text"], pools[rec], rng)
+        if got is None:
+            short += 1
+            continue
+        options, pos = got
+        out.append({**s, "prompt": mcq_prompt(options), "target_text": LETTERS[pos]})
+    return out, short
+
+
 def ids_shard(root: Path, shard: int, cfg: IDSConfig) -> tuple[dict[str, list[FileRecord]], dict[str, int]]:
-    traj, by_ep = load_inputs(root, shard, "ids")
+    table = cfg.config_name()
+    traj, by_ep = load_inputs(root, shard, "ids", layout.stage_tables(layout.chunk_stage(cfg.chunking))[0])
+    hpac = None
+    if cfg.variant == IdsVariant.noised:
+        hpac = HPACConfig(**load_manifest(root)["stages"][layout.chunk_stage(cfg.chunking)]["config"])
     frames = ShardFrames(root, shard, None) if cfg.embed_images else None
     schema = "ids_embedded" if cfg.embed_images else "ids"
-    n = dropped = 0
-    with ShardWriter(root, "ids", shard, schema_name=schema) as w:
+    n = dropped = other_source = too_few = 0
+    with ShardWriter(root, table, shard, schema_name=schema) as w:
         for row in traj:
-            samples = ids_samples(row, by_ep[row["episode_id"]], cfg)
-            dropped += sum(len(c["chunks"]) for c in by_ep[row["episode_id"]]) - len(samples)
+            if not source_matches(row["source"], cfg.sources):
+                other_source += 1
+                continue
+            crows = by_ep[row["episode_id"]]
+            if hpac is not None:
+                crows = noised_chunk_rows(row, crows, hpac, cfg.seed)
+            samples = ids_samples(row, crows, cfg)
+            dropped += sum(len(c["chunks"]) for c in crows) - len(samples)
+            if cfg.variant == IdsVariant.mcq:
+                samples, short = mcq_samples(samples, crows, row, cfg)
+                too_few += short
             if frames is not None:
                 embed_images(samples, frames)
             if samples:
                 w.write(to_table(samples, schema))
             n += len(samples)
-    return {"ids": w.records}, {"samples": n, "dropped_stop_chunks": dropped, "trajectories": len(traj)}
+    counts = {"samples": n, "dropped_stop_chunks": dropped, "trajectories": len(traj)}
+    if cfg.sources:
+        counts["trajectories_of_other_sources"] = other_source
+    if cfg.variant == IdsVariant.mcq:
+        counts["dropped_fewer_than_3_distractors"] = too_few
+    return {table: w.records}, counts
 
 
 def run_build_ids(root: Path, cfg: IDSConfig, engine: EngineLike = None,
         *, workers: int | None = None) -> dict[str, Any]:
-    """``workers`` is a shorthand for a local engine with that many processes."""
-    return run_stage(root, "ids", cfg, ids_shard, engine if workers is None else workers, "build-ids")
+    """``workers`` is a shorthand for a local engine with that many processes. Writes the samples
+    config :meth:`IDSConfig.config_name` (``ids`` by default)."""
+    return run_stage(root, cfg.config_name(), cfg, ids_shard, engine if workers is None else workers, "build-ids",
+                     upstream=("ingest", layout.chunk_stage(cfg.chunking)))

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from navida_data import layout
 from navida_data.actions import Units
 from navida_data.chunking import row_records
 from navida_data.errors import ConfigError, DatasetError
@@ -25,10 +26,17 @@ from navida_data.stage import EngineLike, run_stage
 @dataclass(frozen=True)
 class VLNConfig(SampleConfig):
     history: int = 8
+    chunking: str = ""
+    """The named chunking to use ("" the default one); a named one writes config ``vln_<name>``."""
 
     def __post_init__(self) -> None:
         if self.history < 2:
             raise ConfigError(f"--history must be >= 2 (both ends are kept), got {self.history}")
+        if self.chunking and not layout.NAME_RE.match(self.chunking):
+            raise ConfigError(f"{self.chunking!r} is not a valid chunking name (lower-case letters, digits, _)")
+
+    def config_name(self) -> str:
+        return f"vln_{self.chunking}" if self.chunking else "vln"
 
 
 def history_steps(t: int, history: int = 8) -> list[int]:
@@ -70,11 +78,12 @@ def vln_samples(row: dict[str, Any], chunk_rows: list[dict[str, Any]], cfg: VLNC
 
 
 def vln_shard(root: Path, shard: int, cfg: VLNConfig) -> tuple[dict[str, list[FileRecord]], dict[str, int]]:
-    traj, by_ep = load_inputs(root, shard, "vln")
+    table = cfg.config_name()
+    traj, by_ep = load_inputs(root, shard, "vln", layout.stage_tables(layout.chunk_stage(cfg.chunking))[0])
     frames = ShardFrames(root, shard, None) if cfg.embed_images else None
     schema = "vln_embedded" if cfg.embed_images else "vln"
     n = no_instruction = 0
-    with ShardWriter(root, "vln", shard, schema_name=schema) as w:
+    with ShardWriter(root, table, shard, schema_name=schema) as w:
         for row in traj:
             if not row["instructions"]:
                 no_instruction += 1
@@ -84,10 +93,11 @@ def vln_shard(root: Path, shard: int, cfg: VLNConfig) -> tuple[dict[str, list[Fi
                 embed_images(samples, frames)
             w.write(to_table(samples, schema))
             n += len(samples)
-    return {"vln": w.records}, {"samples": n, "episodes_without_instructions": no_instruction}
+    return {table: w.records}, {"samples": n, "episodes_without_instructions": no_instruction}
 
 
 def run_build_vln(root: Path, cfg: VLNConfig, engine: EngineLike = None,
         *, workers: int | None = None) -> dict[str, Any]:
     """``workers`` is a shorthand for a local engine with that many processes."""
-    return run_stage(root, "vln", cfg, vln_shard, engine if workers is None else workers, "build-vln")
+    return run_stage(root, cfg.config_name(), cfg, vln_shard, engine if workers is None else workers, "build-vln",
+                     upstream=("ingest", layout.chunk_stage(cfg.chunking)))

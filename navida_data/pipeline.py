@@ -154,12 +154,17 @@ class ChunkSection(Section):
 class IDSSection(Section):
     embed_images: bool | None = None
     style: StyleKey | None = None
+    chunking: str | None = None
+    variant: Literal["plain", "mcq", "noised"] | None = None
+    sources: list[str] | None = None
+    seed: int | None = None
 
 
 class VLNSection(Section):
     embed_images: bool | None = None
     style: StyleKey | None = None
     history: Annotated[int, Field(ge=2)] | None = None
+    chunking: str | None = None
 
 
 class EngineSection(Section):

@@ -43,6 +43,8 @@ class IDSConfig(SampleConfig):
     seed: int = 0
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "variant", IdsVariant(self.variant))  # a pipeline file gives strings
+        object.__setattr__(self, "sources", tuple(self.sources))
         for part in (self.chunking, *self.sources):
             if part and not layout.NAME_RE.match(part):
                 raise ConfigError(f"{part!r} is not a valid chunking or source name (lower-case letters, digits, _)")

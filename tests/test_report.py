@@ -278,3 +278,25 @@ def test_cli_report_and_one_line_errors(synth_dataset: Path, tmp_path: Path) -> 
     assert "episode pages" in res.output and (out / "index.html").exists()
     res = runner.invoke(app, ["report", str(synth_dataset), "--out", str(out), "--episode", "nope"])
     assert res.exit_code != 0 and "no trajectory with id 'nope'" in str(res.exception)
+
+
+def test_episode_without_frames_poses_or_instructions_still_renders() -> None:
+    """A frameless robot log (no language, no poses): the page shows its actions and chunks and says what is missing."""
+    from navida_data.report.data import EpisodeData
+    from navida_data.report.html import episode_page
+
+    row = {"episode_id": "robot/run 1", "source": "mcap", "split": "train", "scene_id": "lab", "trajectory_id": None,
+           "source_episode_ids": ["robot/run 1"], "instructions": [], "actions": [1, 1, 2, 0], "poses": None,
+           "forward_m": 0.25, "turn_deg": 15.0, "num_frames": 0, "info": None}
+    chunks = [{"episode_id": "robot/run 1", "task": "ids", "num_actions": 4,
+               "chunks": [{"start_step": 0, "num_atomic": 3, "sub_actions": [{"action": 1, "count": 2},
+                                                                              {"action": 2, "count": 1}]},
+                          {"start_step": 3, "num_atomic": 1, "sub_actions": [{"action": 0, "count": 1}]}]}]
+    ep = EpisodeData(EpisodeRef(0, "robot/run 1", "mcap", "train"), row, chunks, [], [], {})
+    html = episode_page(ep, {}, None, None, None)
+    p = Page()
+    p.feed(html)
+    assert not p.errors and p.stack == []
+    assert "no poses" in html and "none (no language" in html and "has no frames" in html
+    assert "forward 50 cm, turn left 15 degree" in html and "no IDS triplet" in html
+    assert slug("robot/run 1") != "robot/run 1" and "/" not in slug("robot/run 1")

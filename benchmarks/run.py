@@ -1,124 +1,110 @@
-"""Benchmarks (``make bench``): render rate, ingest throughput, HPAC throughput, a full build.
+"""``make bench``: every registered benchmark, a table on screen, a dated table appended to
+``benchmarks/results.md``.
 
-Not part of the test suite; the numbers depend on the machine. Run from the project root.
-Set ``NAVIDA_SHARED`` when ``../shared`` is elsewhere; ``--quick`` skips the full build.
+Not part of the test suite; the numbers depend on the machine. Run from the project root. Set
+``NAVIDA_SHARED`` when ``../shared`` is elsewhere. ``--quick`` runs smaller inputs; ``--only NAME``
+runs the benchmarks whose name starts with NAME.
+
+A benchmark is a function ``(ctx: Context) -> list[Result]``; each result states its figure, the
+peer or limit measured in the same run (or the goal), and their ratio. To add benchmarks, write a
+module in ``benchmarks/`` with a ``BENCHMARKS`` list of such functions and add one line to
+:data:`MODULES`.
 """
 
 from __future__ import annotations
 
 import argparse
-import gzip
-import json
-import math
+import datetime as dt
+import importlib
 import os
+import platform
 import shutil
+import sys
 import tempfile
-import time
 from pathlib import Path
 
-import numpy as np
 from rich.console import Console
 from rich.table import Table
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("NAVIDA_NO_PROGRESS", "1")
 
-from navida_data.actions import Pose  # noqa: E402
-from navida_data.hpac import HPACConfig, chunk_episode  # noqa: E402
-from navida_data.ingest import IngestConfig, run_ingest  # noqa: E402
-from navida_data.sources.synthetic import SyntheticConfig, SyntheticSource  # noqa: E402
-from navida_data.sources.vlnce import VLNCEConfig, VLNCESource  # noqa: E402
-from navida_data.world.floorplan import generate_floorplan  # noqa: E402
-from navida_data.world.planner import walkable  # noqa: E402
-from navida_data.world.render import Renderer  # noqa: E402
+from benchmarks.common import Context, Result  # noqa: E402
 
-SHARED = Path(os.environ.get("NAVIDA_SHARED", Path(__file__).resolve().parents[2] / "shared"))
+MODULES = [
+    "benchmarks.scale",  # issue 8: ingest, sample building, scaling, Ray, HPAC, memory, storage, extrapolation
+]
+
+RESULTS_MD = Path(__file__).resolve().parent / "results.md"
 
 
-def bench_render(n: int = 400) -> dict[str, float]:
-    plan = generate_floorplan(np.random.default_rng(0))
-    r = Renderer(plan)
-    cells = np.argwhere(walkable(plan))
-    rng = np.random.default_rng(1)
-    poses = [Pose((c + 0.5) * 0.25, 0, (rr + 0.5) * 0.25, math.radians(15 * int(rng.integers(24))))
-             for rr, c in cells[rng.integers(len(cells), size=n)]]
-    t = time.perf_counter()
-    size = sum(len(r.render_jpeg(p)) for p in poses)
-    dt = time.perf_counter() - t
-    return {"frames": n, "seconds": dt, "frames_per_s_one_core": n / dt, "mean_jpeg_bytes": size / n}
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    mem = ""
+    try:
+        kb = int(next(x for x in Path("/proc/meminfo").read_text().splitlines() if x.startswith("MemTotal")).split()[1])
+        mem = f", {kb / 2**20:.0f} GiB RAM"
+    except (OSError, StopIteration):
+        pass
+    n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    load = f", load average {os.getloadavg()[0]:.1f}" if hasattr(os, "getloadavg") else ""
+    return f"{n} cores ({cpu}){mem}, Python {platform.python_version()}{load}"
 
 
-def bench_synthetic(tmp: Path, episodes: int, workers: int) -> dict[str, float]:
-    out = tmp / f"synth-{workers}"
-    t = time.perf_counter()
-    res = run_ingest(SyntheticSource(SyntheticConfig(episodes=episodes, seed=0)), out, IngestConfig(workers=workers))
-    dt = time.perf_counter() - t
-    return {"episodes": episodes, "workers": workers, "seconds": dt, "frames": res.frames,
-            "frames_per_s": res.frames / dt}
-
-
-def bench_vlnce(tmp: Path) -> dict[str, float] | None:
-    d = SHARED / "data" / "r2r-ce" / "val_seen"
-    if not d.exists():
-        return None
-    t = time.perf_counter()
-    res = run_ingest(VLNCESource(VLNCEConfig(d / "val_seen.json.gz", d / "val_seen_gt.json.gz")), tmp / "vs",
-                     IngestConfig(workers=2))
-    return {"input_episodes": res.input_episodes, "seconds": time.perf_counter() - t}
-
-
-def bench_hpac(repeat: int = 20) -> dict[str, float] | None:
-    p = SHARED / "data" / "r2r-ce" / "val_seen" / "val_seen_gt.json.gz"
-    if not p.exists():
-        return None
-    with gzip.open(p) as f:
-        gt = json.load(f)
-    n = 0
-    t = time.perf_counter()
-    for r in range(repeat):
-        for eid, g in gt.items():
-            chunk_episode(g["actions"], f"{eid}-{r}", "ids", HPACConfig())
-            n += len(g["actions"])
-    dt = time.perf_counter() - t
-    return {"actions": n, "seconds": dt, "actions_per_s": n / dt}
-
-
-def bench_build(tmp: Path) -> dict[str, float]:
-    import subprocess
-    import sys
-
-    out = tmp / "build"
-    t = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "navida_data", "build", "pipelines/synthetic.toml", "--out", str(out)],
-                   check=True, capture_output=True)
-    dt = time.perf_counter() - t
-    size = sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
-    return {"seconds": dt, "bytes": size}
+def fmt(x: float | None) -> str:
+    if x is None:
+        return "-"
+    return f"{x:,.3g}" if abs(x) < 1000 else f"{x:,.0f}"
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true", help="skip the full default build")
+    ap.add_argument("--quick", action="store_true", help="smaller inputs (a smoke run)")
+    ap.add_argument("--only", default="", help="run only benchmarks whose name starts with this")
+    ap.add_argument("--no-save", action="store_true", help="do not append to benchmarks/results.md")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="navida-bench-"))
-    results: dict[str, object] = {}
+    ctx = Context(tmp=tmp, quick=args.quick)
+    results: list[Result] = []
+    console = Console()
     try:
-        results["render"] = bench_render()
-        results["synthetic_ingest_1_worker"] = bench_synthetic(tmp, 40, 1)
-        results["synthetic_ingest_2_workers"] = bench_synthetic(tmp, 40, 2)
-        results["vlnce_val_seen_ingest"] = bench_vlnce(tmp)
-        results["hpac"] = bench_hpac()
-        if not args.quick:
-            results["default_build"] = bench_build(tmp)
+        for mod in MODULES:
+            for fn in importlib.import_module(mod).BENCHMARKS:
+                if args.only and not fn.__name__.removeprefix("bench_").startswith(args.only):
+                    continue
+                console.print(f"[bold]running {fn.__name__}[/bold]")
+                results.extend(fn(ctx))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
-    t = Table(title=f"navida-data benchmarks ({os.cpu_count()} cores)", title_justify="left")
-    t.add_column("benchmark")
-    t.add_column("result")
-    for k, v in results.items():
-        t.add_row(k, "skipped (no shared data)" if v is None else ", ".join(
-            f"{a}={b:.4g}" if isinstance(b, float) else f"{a}={b}" for a, b in v.items()))  # type: ignore[union-attr]
-    Console().print(t)
-    print(json.dumps(results, indent=2))
+    header = ["benchmark", "figure", "unit", "peer / limit", "peer", "ratio", "goal", "met"]
+    t = Table(title=f"navida-data benchmarks: {machine()}", title_justify="left")
+    for h in header:
+        t.add_column(h)
+    rows = [[r.name, fmt(r.value), r.unit, r.peer_name, fmt(r.peer), fmt(r.ratio), r.goal,
+             "-" if r.met is None else ("yes" if r.met else "NO")] for r in results]
+    for row in rows:
+        t.add_row(*row)
+    console.print(t)
+    for r in results:
+        if r.note:
+            console.print(f"- {r.name}: {r.note}")
+    if not args.no_save:
+        lines = [f"\n## {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC{' (--quick)' if args.quick else ''}",
+                 "", f"Machine: {machine()}", "", "| " + " | ".join(header) + " |",
+                 "|" + "---|" * len(header), *("| " + " | ".join(row) + " |" for row in rows), ""]
+        lines += [f"- {r.name}: {r.note}" for r in results if r.note]
+        with open(RESULTS_MD, "a") as f:
+            if RESULTS_MD.stat().st_size == 0 if RESULTS_MD.exists() else True:
+                f.write("# Benchmark results (`make bench` appends one table per run)\n")
+            f.write("\n".join(lines) + "\n")
+        console.print(f"appended to {RESULTS_MD}")
 
 
 if __name__ == "__main__":

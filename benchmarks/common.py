@@ -1,0 +1,72 @@
+"""What benchmarks share: their context, their result rows, and measured subprocess runs."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("NAVIDA_SHARED", ROOT.parent / "shared"))
+
+
+@dataclass
+class Context:
+    tmp: Path
+    quick: bool = False
+    cache: dict[str, Any] = field(default_factory=dict)
+    """Inputs and measurements benchmarks share within one run (e.g. a generated input)."""
+
+
+@dataclass
+class Result:
+    """One row: ``value`` (in ``unit``) against ``peer`` (``peer_name``: measured in the same run,
+    or a goal), their ``ratio``, the goal and whether it is met."""
+
+    name: str
+    value: float | None
+    unit: str
+    peer_name: str = ""
+    peer: float | None = None
+    ratio: float | None = None
+    goal: str = ""
+    met: bool | None = None
+    note: str = ""
+
+
+@dataclass
+class Run:
+    seconds: float
+    max_rss_mib: float
+    stdout: str
+
+
+# the CLI in this process, recording its own peak RSS at exit (with --workers 1 all work is here)
+_WRAPPER = (
+    "import atexit, os, resource, sys\n"
+    "atexit.register(lambda: open(os.environ['NAVIDA_BENCH_RSS'], 'w').write("
+    "str(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)))\n"
+    "from navida_data.cli.main import main\n"
+    "sys.argv = ['navida-data', *sys.argv[1:]]\n"
+    "main()\n"
+)
+
+
+def run_cli(*args: object, env: dict[str, str] | None = None) -> Run:
+    """Run ``navida-data ARGS`` in a fresh process; its wall time and peak RSS."""
+    rss_file = Path(os.environ.get("TMPDIR", "/tmp")) / f"navida-bench-rss-{os.getpid()}"
+    cmd = [sys.executable, "-c", _WRAPPER, *map(str, args)]
+    t = time.perf_counter()
+    p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT,
+                       env={**os.environ, "NAVIDA_NO_PROGRESS": "1", "NAVIDA_BENCH_RSS": str(rss_file), **(env or {})})
+    dt = time.perf_counter() - t
+    if p.returncode != 0:
+        cmdline = " ".join(map(str, args))
+        raise RuntimeError(f"navida-data {cmdline} failed ({p.returncode}): {p.stderr.strip()[-2000:]}")
+    rss = int(rss_file.read_text()) / 1024
+    rss_file.unlink()
+    return Run(dt, rss, p.stdout)

@@ -1,0 +1,362 @@
+"""Issue 8's benchmarks: ingest against the copy limit, sample building against NaVIDA's release
+loop, scaling 2 workers vs 1, Ray vs local, HPAC rate, peak RSS against input size, storage
+against the unique frame bytes, and an extrapolation to the paper's scale.
+
+The input is NaVIDA's release layout generated with the real R2R-CE action sequences of the
+shared val_seen gt (cycled to the size asked) and one 320x240 JPEG per frame (about 4-8 KB, each
+distinct). It is generated once into ``benchmarks/.cache/`` and reused by later runs.
+"""
+
+from __future__ import annotations
+
+import copy
+import gzip
+import json
+import os
+import random
+import re
+import shutil
+import time
+from multiprocessing import Pool
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from benchmarks.common import ROOT, SHARED, Context, Result, run_cli
+
+CACHE = ROOT / "benchmarks" / ".cache"
+W, H = 320, 240
+
+
+def _gt_actions() -> list[list[int]]:
+    p = SHARED / "data" / "r2r-ce" / "val_seen" / "val_seen_gt.json.gz"
+    with gzip.open(p) as f:
+        gt = json.load(f)
+    out = []
+    for k in sorted(gt, key=lambda x: int(x) if x.isdigit() else x):
+        a = [int(x) for x in gt[k]["actions"]]
+        if a and a[-1] == 0 and len(a) >= 2:
+            out.append(a)
+    return out
+
+
+def _episode_frames(args: tuple[Path, int, int]) -> int:
+    import cv2
+
+    d, seed, n = args
+    d.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    base = np.zeros((H, W, 3), np.uint8)
+    c0, c1 = rng.integers(0, 255, 3), rng.integers(0, 255, 3)
+    for y in range(H):
+        base[y] = (c0 * (1 - y / H) + c1 * y / H).astype(np.uint8)
+    size = 0
+    for k in range(n):
+        img = base.copy()
+        x = int(rng.integers(0, W - 60))
+        cv2.rectangle(img, (x, 60), (x + 60, 180), tuple(int(v) for v in rng.integers(0, 255, 3)), -1)
+        cv2.putText(img, f"{seed}:{k}", (8, H - 12), cv2.FONT_HERSHEY_SIMPLEX, 0.9, (255, 255, 255), 2)
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 85])
+        data = buf.tobytes()
+        (d / f"frame_{k}.jpg").write_bytes(data)
+        size += len(data)
+    return size
+
+
+def navida_input(ctx: Context, n: int) -> tuple[Path, Path]:
+    """(annotations of the first ``n`` episodes, images dir) of the generated input."""
+    total = 300 if ctx.quick else 2000
+    root = CACHE / f"navida-r2r-{total}"
+    images = root / "images"
+    done = root / "done.json"
+    if not done.exists():
+        actions = _gt_actions()
+        shutil.rmtree(root, ignore_errors=True)
+        lines = []
+        jobs = []
+        for i in range(total):
+            a = actions[i % len(actions)]
+            lines.append({"episode_id": f"ep{i:05d}", "video_id": f"v{i:05d}",
+                          "instruction": f"walk down the hall and stop at door {i}", "actions": a})
+            jobs.append((images / f"v{i:05d}", i, len(a) + 1))
+        with Pool(len(os.sched_getaffinity(0))) as pool:
+            pool.map(_episode_frames, jobs, chunksize=16)
+        (root / "all.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
+        done.write_text(json.dumps({"episodes": total}))
+    ann = root / f"ann-{n}.jsonl"
+    if not ann.exists():
+        with open(root / "all.jsonl") as f:
+            ann.write_text("".join(next(f) for _ in range(n)))
+    return ann, images
+
+
+def _files_of(ann: Path, images: Path) -> list[Path]:
+    out = []
+    for line in ann.read_text().splitlines():
+        rec = json.loads(line)
+        d = images / rec["video_id"]
+        out += [d / f"frame_{k}.jpg" for k in range(len(rec["actions"]) + 1)]
+    return out
+
+
+def copy_limit(files: list[Path], out: Path) -> tuple[float, int]:
+    """Read the JPEG files and write their bytes into one Parquet file with pyarrow: (s, bytes)."""
+    t = time.perf_counter()
+    schema = pa.schema([("path", pa.string()), ("image", pa.binary())])
+    total = 0
+    with pq.ParquetWriter(out, schema, compression="none") as w:
+        for i in range(0, len(files), 2048):
+            batch = files[i:i + 2048]
+            data = [p.read_bytes() for p in batch]
+            total += sum(map(len, data))
+            w.write_table(pa.table({"path": [str(p) for p in batch], "image": data}, schema=schema))
+    return time.perf_counter() - t, total
+
+
+def _ingest(ctx: Context, n: int, workers: int, out: Path, engine: str = "local") -> Any:
+    ann, images = navida_input(ctx, n)
+    return run_cli("ingest", "navida", "--annotations", ann, "--images", images, "--out", out,
+                   "--workers", workers, "--engine", engine, "--max-reject-fraction", 1.0)
+
+
+def _manifest(d: Path) -> dict[str, Any]:
+    return dict(json.loads((d / "manifest.json").read_text()))
+
+
+def _size(d: Path, tables: tuple[str, ...]) -> int:
+    return sum(p.stat().st_size for t in tables for p in (d / t).glob("*.parquet"))
+
+
+def bench_ingest(ctx: Context) -> list[Result]:
+    """1 (ingest vs copy limit), 3 (ingest scaling), 7 (storage)."""
+    n = 300 if ctx.quick else 2000
+    ann, images = navida_input(ctx, n)
+    files = _files_of(ann, images)
+    nbytes = sum(p.stat().st_size for p in files)
+    copy_s, _ = copy_limit(files, ctx.tmp / "copy.parquet")
+    (ctx.tmp / "copy.parquet").unlink()
+    one = _ingest(ctx, n, 1, ctx.tmp / f"ing1-{n}")
+    two = _ingest(ctx, n, 2, ctx.tmp / f"ing2-{n}")
+    frames = _manifest(ctx.tmp / f"ing2-{n}")["stages"]["ingest"]["counts"]["frames"]
+    assert frames == len(files), (frames, len(files))
+    ctx.cache.update(ingest_1w_s=one.seconds, ingest_2w_s=two.seconds, frames=frames, ingest_dir=ctx.tmp / f"ing1-{n}",
+                     ingest_rss={n: one.max_rss_mib})
+    stored = _size(ctx.tmp / f"ing2-{n}", ("trajectories", "frames"))
+    shutil.rmtree(ctx.tmp / f"ing2-{n}")
+    mb = nbytes / 1e6
+    return [
+        Result(f"1. ingest {n} episodes, 2 workers", frames / two.seconds, "frames/s", "copy limit (read + pyarrow)",
+               len(files) / copy_s, (frames / two.seconds) / (len(files) / copy_s), ">= 0.5x",
+               (frames / two.seconds) / (len(files) / copy_s) >= 0.5,
+               note=f"{frames} frames, {mb:.0f} MB: ingest {mb / two.seconds:.1f} MB/s ({two.seconds:.1f} s), "
+                    f"copy {mb / copy_s:.1f} MB/s ({copy_s:.1f} s); ingest includes process start-up and the "
+                    f"full JPEG decode check (--verify-images)"),
+        Result(f"3a. ingest scaling {n} episodes", one.seconds / two.seconds, "x", "1 worker (s)", one.seconds,
+               one.seconds / two.seconds, ">= 1.7x", one.seconds / two.seconds >= 1.7,
+               note=f"1 worker {one.seconds:.1f} s, 2 workers {two.seconds:.1f} s"),
+        Result(f"7. storage {n} episodes", stored / 1e6, "MB", "unique input frame MB", nbytes / 1e6, stored / nbytes,
+               "<= 1.05x", stored / nbytes <= 1.05, note="trajectories + frames tables against the input JPEG bytes"),
+    ]
+
+
+# ---- NaVIDA's release loop, re-implemented from its documented behaviour (DESIGN.md, the release's
+# prepare_training_data.py): per episode, list and sort the frame files, then merge repeated
+# actions with probability 0.7 into at most 3 sub-actions (25 cm / 15 degree units, 3 units at most)
+# and emit one VLN sample per chunk with the growing image history and one IDM sample per chunk
+# (stop-only chunks dropped), each deep-copied, and all written as JSON lines.
+
+def _unit_text(a: int) -> str:
+    return {0: "stop", 1: "forward 25 cm", 2: "turn left 15 degree", 3: "turn right 15 degree"}[a]
+
+
+def _merge(text: str, a: int) -> str | None:
+    head, _, last = text.rpartition(", ")
+    m = int(re.search(r"-?\d+", last).group()) if re.search(r"-?\d+", last) else 0  # type: ignore[union-attr]
+    add = 25 if a == 1 else 15
+    if a == 0 or m + add > 3 * add:
+        return None
+    unit = "cm" if a == 1 else "degree"
+    word = {1: "forward", 2: "turn left", 3: "turn right"}[a]
+    if word not in last:
+        return None
+    return (head + ", " if head else "") + f"{word} {m + add} {unit}"
+
+
+def release_loop(ann: Path, images: Path, out: Path, seed: int = 0) -> int:
+    random.seed(seed)
+    samples = []
+    records = [json.loads(x) for x in ann.read_text().splitlines()]
+    for task in ("vln", "idm"):
+        for rec in records:
+            actions = rec["actions"]
+            d = images / str(rec["video_id"])
+            imgs = [str(d / x) for x in sorted(os.listdir(d), key=lambda x: int(x.split("_")[1].split(".")[0]))]
+            if len(imgs) != len(actions) + 1:
+                imgs.append(imgs[-1])
+            cur: dict[str, Any] = {"system": "You are a helpful assistant.", "episode_id": rec["episode_id"],
+                                   "task type": task, "action_history": [],
+                                   "conversations": [{"from": "user", "value": rec["instruction"],
+                                                      "image": [imgs[0]] if task == "vln" else [imgs[0], imgs[1]]},
+                                                     {"from": "assistant", "value": _unit_text(actions[0])}]}
+            last = actions[0]
+            pending: list[str] = []
+            for i in range(1, len(actions)):
+                conv = cur["conversations"]
+                merged = _merge(conv[1]["value"], last) if actions[i] == last else None
+                if random.random() <= 0.7 and merged is not None:
+                    conv[1]["value"] = merged
+                elif conv[1]["value"].count(",") < 2:
+                    conv[1]["value"] += ", " + _unit_text(actions[i])
+                else:
+                    samples.append(copy.deepcopy(cur))
+                    cur["action_history"].append(conv[1]["value"])
+                    if task == "vln":
+                        conv[0]["image"] += pending + [imgs[i]]
+                        pending = []
+                    else:
+                        conv[0]["image"] = [imgs[i], imgs[i + 1]]
+                    conv[1]["value"] = _unit_text(actions[i])
+                    last = actions[i]
+                    continue
+                if task == "vln":
+                    pending.append(imgs[i])
+                else:
+                    conv[0]["image"][-1] = imgs[i + 1]
+                last = actions[i]
+            if task == "vln" or cur["conversations"][1]["value"] != "stop":
+                samples.append(copy.deepcopy(cur))
+    with open(out, "w") as f:
+        for s in samples:
+            f.write(json.dumps(s, ensure_ascii=False) + "\n")
+    return len(samples)
+
+
+def _samples(ctx: Context, d: Path, workers: int) -> tuple[float, int, dict[str, float]]:
+    rss = {}
+    t = 0.0
+    for cmd in (("chunk", d), ("build-ids", d), ("build-vln", d)):
+        r = run_cli(*cmd, "--workers", workers)
+        t += r.seconds
+        rss[cmd[0]] = r.max_rss_mib
+    st = _manifest(d)["stages"]
+    return t, st["ids"]["counts"]["samples"] + st["vln"]["counts"]["samples"], rss
+
+
+def bench_samples(ctx: Context) -> list[Result]:
+    """2 (samples vs the release loop, per core), 3 (sample scaling), 6 (peak RSS vs size)."""
+    sizes = (100, 300) if ctx.quick else (300, 500, 2000)
+    compare = (100, 300) if ctx.quick else (300, 2000)  # benchmark 2's sizes; 500 is for memory only
+    out: list[Result] = []
+    rss: dict[int, dict[str, float]] = {}
+    one_s = 0.0
+    big = sizes[-1]
+    for n in sizes:
+        d = ctx.tmp / f"s1-{n}"
+        if n == big and ctx.cache.get("ingest_dir") and Path(ctx.cache["ingest_dir"]).exists():
+            shutil.move(ctx.cache["ingest_dir"], d)
+            ing_rss = ctx.cache["ingest_rss"][n]
+        else:
+            ing_rss = _ingest(ctx, n, 1, d).max_rss_mib
+        if n == big:
+            shutil.copytree(d, ctx.tmp / f"s2-{n}")
+        secs, count, r = _samples(ctx, d, 1)
+        rss[n] = {"ingest": ing_rss, **r}
+        if n in compare:
+            ann, images = navida_input(ctx, n)
+            t = time.perf_counter()
+            ref = release_loop(ann, images, ctx.tmp / f"release-{n}.jsonl")
+            ref_s = time.perf_counter() - t
+            ratio = (count / secs) / (ref / ref_s)
+            out.append(Result(f"2. sample building {n} episodes, 1 worker", count / secs, "samples/s",
+                              "release loop (1 process)", ref / ref_s, ratio, ">= 2x per core", ratio >= 2,
+                              note=f"ours {count} samples in {secs:.1f} s (chunk + build-ids + build-vln, three "
+                                   f"commands incl. start-up); release loop {ref} samples in {ref_s:.1f} s"))
+        if n == big:
+            one_s = secs
+            ctx.cache["samples_1w"] = (count, secs)
+        shutil.rmtree(d)
+    secs2, _, _ = _samples(ctx, ctx.tmp / f"s2-{big}", 2)
+    ctx.cache["samples_2w_s"] = secs2
+    out.append(Result(f"3b. sample building scaling {big} episodes", one_s / secs2, "x", "1 worker (s)", one_s,
+                      one_s / secs2, ">= 1.7x", one_s / secs2 >= 1.7,
+                      note=f"1 worker {one_s:.1f} s, 2 workers {secs2:.1f} s"))
+    shutil.rmtree(ctx.tmp / f"s2-{big}")
+    lo, hi = (sizes[0], big) if ctx.quick else (500, 2000)
+    for stage in ("ingest", "chunk", "build-ids", "build-vln"):
+        ratio = rss[hi][stage] / rss[lo][stage]
+        out.append(Result(f"6. peak RSS {stage} {hi} vs {lo} episodes", rss[hi][stage], "MiB",
+                          f"{lo} episodes (MiB)", rss[lo][stage], ratio, "<= 1.25x", ratio <= 1.25))
+    return out
+
+
+def bench_ray(ctx: Context) -> list[Result]:
+    """4: the same build (ingest + chunk + build-ids + build-vln) on Ray and on local, 2 CPUs each."""
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        return [Result("4. Ray vs local", None, "", note="skipped: Ray is not installed (pip install "
+                                                          "'navida-data[ray]')")]
+    n = 300 if ctx.quick else 1000
+    ann, images = navida_input(ctx, n)
+    p = ctx.tmp / "ray.toml"
+    p.write_text(f'[ingest]\nsource = "navida"\nannotations = "{ann}"\nimages = "{images}"\n'
+                 f'max_reject_fraction = 1.0\n[ingest.shards]\nmax_episodes = {max(n // 8, 1)}\n'
+                 '[chunk]\n[ids]\n[vln]\n')
+    local = run_cli("build", p, "--out", ctx.tmp / "b-local", "--engine", "local", "--workers", 2)
+    on_ray = run_cli("build", p, "--out", ctx.tmp / "b-ray", "--engine", "ray", "--workers", 2)
+    same = all((ctx.tmp / "b-local" / f).read_bytes() == (ctx.tmp / "b-ray" / f).read_bytes()
+               for f in ("manifest.json", "rejects.jsonl"))
+    shutil.rmtree(ctx.tmp / "b-local")
+    shutil.rmtree(ctx.tmp / "b-ray")
+    ratio = local.seconds / on_ray.seconds
+    return [Result(f"4. Ray vs local, build of {n} episodes, 2 CPUs", on_ray.seconds, "s", "local (s)", local.seconds,
+                   ratio, "within 15% (>= 0.87x)", ratio >= 1 / 1.15,
+                   note=f"Ray time includes starting a local Ray; manifests identical: {same}")]
+
+
+def bench_hpac(ctx: Context) -> list[Result]:
+    """5: atomic actions chunked per second on one core, generator set-up included."""
+    from navida_data.hpac import HPACConfig, chunk_episode
+
+    actions = _gt_actions()
+    repeat = 3 if ctx.quick else 20
+    cfg = HPACConfig()
+    n = 0
+    t = time.perf_counter()
+    for r in range(repeat):
+        for i, a in enumerate(actions):
+            chunk_episode(a, f"ep{i}-{r}", "ids", cfg)
+            n += len(a)
+    rate = n / (time.perf_counter() - t)
+    ctx.cache["hpac_rate"] = rate
+    return [Result("5. HPAC, 1 core", rate, "actions/s", "goal", 5e6, rate / 5e6, ">= 5M/s", rate >= 5e6,
+                   note=f"{n} atomic actions of the R2R-CE val_seen gt, {repeat} passes, one chunk_episode "
+                        "per episode")]
+
+
+def bench_extrapolation(ctx: Context) -> list[Result]:
+    """8: the paper's scale (5.2M samples, about 5M frames) from the rates measured above."""
+    c = ctx.cache
+    if "ingest_1w_s" not in c or "samples_1w" not in c:
+        return [Result("8. extrapolation", None, "", note="skipped: needs benchmarks 1-3 in the same run")]
+    frame_rate = c["frames"] / c["ingest_1w_s"]  # per core
+    eff = min(1.0, (c["ingest_1w_s"] / c["ingest_2w_s"]) / 2)
+    count, s1 = c["samples_1w"]
+    sample_rate = count / s1
+    s_eff = min(1.0, (s1 / c["samples_2w_s"]) / 2)
+    out = []
+    for label, cores in (("one 16-core machine", 16), ("four 16-core machines (Ray)", 64)):
+        hours = (5e6 / (frame_rate * cores * eff) + 5.2e6 / (sample_rate * cores * s_eff)) / 3600
+        out.append(Result(f"8. paper scale on {label}", hours, "hours", "", None, None, "", None,
+                          note=f"5M frames at {frame_rate:.0f} frames/s/core x {cores} cores x {eff:.2f} efficiency + "
+                               f"5.2M samples at {sample_rate:.0f} samples/s/core x {cores} x {s_eff:.2f}; assumes the "
+                               f"2-worker efficiency measured here holds to {cores} cores, storage keeps up "
+                               f"(~{5e6 * 6e3 / 1e9:.0f} GB of frames), at least {cores} shards (5M frames / 1,000 "
+                               f"episodes per shard gives ~80), and frames as small as here (320x240 JPEG)"))
+    return out
+
+
+BENCHMARKS = [bench_ingest, bench_samples, bench_ray, bench_hpac, bench_extrapolation]

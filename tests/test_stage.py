@@ -42,14 +42,16 @@ sys.argv = ["navida-data", *sys.argv[1:]]
 main()
 """
 
-# (file pattern, before/after its rename, workers): >= 2 points in each stage
+# (file pattern, before/after its rename, workers): >= 2 points in each stage. Each run resumes what
+# the runs before it left; a two-worker run (shards in parallel) is followed by a point in a later
+# stage, so every point is reached whatever order the workers finished in.
 POINTS = [
     (r"/frames/shard-00000-000\.parquet$", "before", 1),
-    (r"/_progress/ingest/shard-00000\.json$", "after", 2),
+    (r"/_progress/ingest/shard-00001\.json$", "after", 1),
     (r"/trajectories/shard-00002-000\.parquet$", "after", 1),
     (r"/rejects\.jsonl$", "after", 1),
-    (r"/chunks/shard-00001-000\.parquet$", "before", 2),
-    (r"/_progress/chunk/shard-00002\.json$", "after", 1),
+    (r"/chunks/shard-00001-000\.parquet$", "before", 1),
+    (r"/_progress/chunk/shard-00002\.json$", "after", 2),
     (r"/ids/shard-00000-000\.parquet$", "after", 1),
     (r"/_progress/ids/shard-00002\.json$", "before", 2),
     (r"/vln/shard-00001-000\.parquet$", "before", 1),

@@ -18,6 +18,8 @@ SHARED = Path(os.environ.get("NAVIDA_SHARED", ROOT.parent / "shared"))
 class Context:
     tmp: Path
     quick: bool = False
+    save: bool = True
+    """Whether results are appended to ``benchmarks/results.md``."""
     cache: dict[str, Any] = field(default_factory=dict)
     """Inputs and measurements benchmarks share within one run (e.g. a generated input)."""
 

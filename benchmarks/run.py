@@ -33,6 +33,7 @@ from benchmarks.common import Context, Result  # noqa: E402
 
 MODULES = [
     "benchmarks.scale",  # issue 8: ingest, sample building, scaling, Ray, HPAC, memory, storage, extrapolation
+    "benchmarks.loader",  # issue 12: the torch loader against the NaVIDA layout and the decode limit
 ]
 
 RESULTS_MD = Path(__file__).resolve().parent / "results.md"
@@ -71,7 +72,7 @@ def main() -> None:
     ap.add_argument("--no-save", action="store_true", help="do not append to benchmarks/results.md")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="navida-bench-"))
-    ctx = Context(tmp=tmp, quick=args.quick)
+    ctx = Context(tmp=tmp, quick=args.quick, save=not args.no_save)
     results: list[Result] = []
     console = Console()
     try:
@@ -99,9 +100,10 @@ def main() -> None:
         lines = [f"\n## {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC{' (--quick)' if args.quick else ''}",
                  "", f"Machine: {machine()}", "", "| " + " | ".join(header) + " |",
                  "|" + "---|" * len(header), *("| " + " | ".join(row) + " |" for row in rows), ""]
+        lines[0] = lines[0].replace("## ", "## make bench: ")
         lines += [f"- {r.name}: {r.note}" for r in results if r.note]
         with open(RESULTS_MD, "a") as f:
-            if RESULTS_MD.stat().st_size == 0 if RESULTS_MD.exists() else True:
+            if not RESULTS_MD.exists() or RESULTS_MD.stat().st_size == 0:
                 f.write("# Benchmark results (`make bench` appends one table per run)\n")
             f.write("\n".join(lines) + "\n")
         console.print(f"appended to {RESULTS_MD}")

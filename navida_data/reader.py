@@ -36,10 +36,11 @@ from navida_data.shards import iter_batches, read_table, shard_files, table_sche
 DEFAULT_SIZE = (308, 252)
 """NaVIDA's training resolution, (width, height): its collate resizes every image to it."""
 
-INTERPOLATIONS = {"cubic": cv2.INTER_CUBIC, "linear": cv2.INTER_LINEAR, "area": cv2.INTER_AREA,
+INTERPOLATIONS = {"linear": cv2.INTER_LINEAR, "cubic": cv2.INTER_CUBIC, "area": cv2.INTER_AREA,
                   "nearest": cv2.INTER_NEAREST}
-"""OpenCV resize filters by name. ``cubic`` is the default: the release resizes with Pillow's
-default (bicubic) filter; ``linear`` costs less."""
+"""OpenCV resize filters by name. ``linear`` is the default (the cheapest filter whose loss is far
+below JPEG's own); the release resizes with Pillow's default filter, bicubic, which ``cubic``
+approximates (OpenCV and Pillow filters never match bit for bit)."""
 
 SAMPLE_TASKS = ("ids", "vln")
 FRAME_KEY = tuple[str, int]
@@ -51,7 +52,7 @@ class Decode:
     size; ``interpolation`` one of :data:`INTERPOLATIONS`."""
 
     size: tuple[int, int] | None = DEFAULT_SIZE
-    interpolation: str = "cubic"
+    interpolation: str = "linear"
 
     def __post_init__(self) -> None:
         if self.interpolation not in INTERPOLATIONS:
@@ -67,7 +68,7 @@ def decode_image(data: bytes, decode: Decode = Decode(), where: str = "image") -
         raise DatasetError(f"{where} cannot be decoded")
     if decode.size is not None and (img.shape[1], img.shape[0]) != tuple(decode.size):
         img = cv2.resize(img, tuple(decode.size), interpolation=INTERPOLATIONS[decode.interpolation])
-    return np.ascontiguousarray(img[:, :, ::-1])
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
 class ShardFrames:
@@ -225,8 +226,12 @@ class Reader:
                                        batch_rows=batch_rows)
 
     def iter_shard(self, config: str, shard: int, *, images: bool = True, decode: Decode | None = None,
-                   columns: list[str] | None = None, batch_rows: int = 1024) -> Iterator[dict[str, Any]]:
-        """The samples of one shard (see :meth:`iter_samples`)."""
+                   columns: list[str] | None = None, batch_rows: int = 1024, frames: ShardFrames | None = None,
+                   stream: int = 0) -> Iterator[dict[str, Any]]:
+        """The samples of one shard (see :meth:`iter_samples`). Several configs of one shard can
+        be read side by side over one ``frames`` (a :class:`ShardFrames` of that shard, whose
+        ``decode`` then applies), each with its own ``stream`` number: every frame is then read
+        and decoded once for all of them."""
         if not 0 <= shard < self.num_shards:
             raise DatasetError(f"{self.root}: no shard {shard} (the dataset has {self.num_shards})")
         embedded = self.is_embedded(config)
@@ -238,12 +243,17 @@ class Reader:
             cols = list(dict.fromkeys(["sample_id", "frames", *columns, *(["images"] if embedded and images else [])]))
         elif embedded and not images:
             cols = [f.name for f in pq.read_schema(files[0]) if f.name != "images"]
-        frames = ShardFrames(self.root, shard, decode) if images and not embedded else None
+        if not images or embedded:
+            frames = None
+        elif frames is None:
+            frames = ShardFrames(self.root, shard, decode)
+        elif frames.shard != shard or frames.root != self.root:
+            raise ValueError(f"frames of shard {frames.shard} given to read shard {shard}")
         for p in files:
             for batch in iter_batches(p, table_schema_name(p), batch_rows, cols):
                 for row in batch.to_pylist():
                     if frames is not None:
-                        row["images"] = frames.get(row["frames"], row["sample_id"])
+                        row["images"] = frames.get(row["frames"], row["sample_id"], stream)
                     elif images:  # embedded
                         blobs = [im["bytes"] for im in row.pop("images")]
                         row["images"] = blobs if decode is None else [

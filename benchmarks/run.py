@@ -34,6 +34,7 @@ from benchmarks.common import Context, Result  # noqa: E402
 MODULES = [
     "benchmarks.scale",  # issue 8: ingest, sample building, scaling, Ray, HPAC, memory, storage, extrapolation
     "benchmarks.loader",  # issue 12: the torch loader against the NaVIDA layout and the decode limit
+    "benchmarks.mcap",  # issue 9: mcap ingest against the mcap reader; discretisation accuracy
 ]
 
 RESULTS_MD = Path(__file__).resolve().parent / "results.md"

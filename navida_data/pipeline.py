@@ -125,6 +125,7 @@ class StreamVLNIngest(ImageChecks):
     source: Literal["streamvln"]
     annotations: InputFile
     root: InputDir
+    min_actions: Annotated[int, Field(ge=0)] | None = None
 
 
 class VLNCEIngest(ImageChecks):
@@ -168,6 +169,7 @@ class ChunkSection(Section):
     max_units: Annotated[int, Field(ge=1, le=3)] | None = None
     seed: int | None = None
     shared_chunking: bool | None = None
+    ids_per: Literal["record", "trajectory"] | None = None
 
 
 class IDSSection(Section):

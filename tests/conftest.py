@@ -64,7 +64,7 @@ def r2r_gt() -> dict[str, dict]:
 
 @pytest.fixture(scope="session")
 def synth_val_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A complete 6-episode synthetic dataset with a ``val_unseen`` scene (episodes 4 and 5; 2 shards)."""
+    """A complete 6-episode synthetic dataset with a ``val_unseen`` scene (episodes 4, 5; 3 shards)."""
     root = tmp_path_factory.mktemp("synthval") / "d"
     run_ingest(SyntheticSource(SyntheticConfig(episodes=6, seed=0, episodes_per_scene=2, val_every=3)), root,
                IngestConfig(workers=1, max_episodes=3))

@@ -17,7 +17,7 @@ def test_default_pipeline_loads():
 def test_unknown_keys_and_sources_are_named(tmp_path):
     p = tmp_path / "p.toml"
     p.write_text('[ingest]\nsource = "synthetic"\nepisodes = 3\n[chunk]\np = 0.7\nq = 1\n')
-    with pytest.raises(ConfigError, match=r"p.toml \[chunk\] q: unknown key \(allowed: max_units, n, p, seed"):
+    with pytest.raises(ConfigError, match=r"p.toml \[chunk\] q: unknown key \(allowed: ids_per, max_units, n, p, seed"):
         load_pipeline(p)
     p.write_text('[ingest]\nsource = "lidar"\n[chunk]\n')
     with pytest.raises(ConfigError, match="unknown source 'lidar'"):
@@ -47,6 +47,19 @@ def test_vlnce_pipeline_resolves_paths_relative_to_the_file(tmp_path):
     assert pl.source.cfg.episodes.resolve() == (R2R_VAL_SEEN / "val_seen.json.gz").resolve()
     assert pl.ids is None and pl.vln is None
     assert Path(__file__).resolve().parents[1].joinpath("pipelines", "r2r_val_seen.toml").exists()
+
+
+def test_ids_per_is_a_pipeline_key(tmp_path):
+    from navida_data.hpac import IdsPer
+
+    p = tmp_path / "p.toml"
+    p.write_text('[ingest]\nsource = "synthetic"\nepisodes = 3\n[chunk]\nids_per = "trajectory"\n')
+    assert load_pipeline(p).chunk.ids_per is IdsPer.trajectory
+    p.write_text('[ingest]\nsource = "synthetic"\nepisodes = 3\n[chunk]\n')
+    assert load_pipeline(p).chunk.ids_per is IdsPer.record
+    p.write_text('[ingest]\nsource = "synthetic"\nepisodes = 3\n[chunk]\nids_per = "scene"\n')
+    with pytest.raises(ConfigError, match=r"\[chunk\] ids_per: expected one of 'record' or 'trajectory', got 'scene'"):
+        load_pipeline(p)
 
 
 BASE = '[ingest]\nsource = "synthetic"\nepisodes = 3\n'
@@ -145,3 +158,12 @@ def test_engine_table_chooses_the_engine_of_every_stage(tmp_path):
     p.write_text('[ingest]\nsource = "synthetic"\n[chunk]\n[engine]\nkind = "spark"\n')
     with pytest.raises(ConfigError, match=r"\[engine\] kind: expected one of 'local' or 'ray'|\[engine\] kind"):
         load_pipeline(p)
+
+
+def test_registry_makes_every_known_source(tmp_path):
+    from navida_data.sources import registry
+
+    src = registry.make("synthetic", {"episodes": 2, "seed": 1}, "here")
+    assert isinstance(src, SyntheticSource) and src.cfg.episodes == 2
+    with pytest.raises(ConfigError, match="here: unknown source 'lidar'"):
+        registry.make("lidar", {}, "here")

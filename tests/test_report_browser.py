@@ -75,7 +75,7 @@ def test_episode_page_loads_its_frames_and_draws_the_path(report: Path, tmp_path
     d = dom(tmp_path, page)
     n_img = html.count("<img ")
     assert n_img > 10 and f"all {n_img} images loaded" in d
-    assert '<svg class="path"' in d and "IDS triplets" in d and "VLN samples of instruction 0" in d
+    assert '<svg class="path"' in d and "IDS triplets" in d and "VLN samples of record synth-" in d
     not_blank(screenshot(tmp_path, page, tmp_path / "episode.png", "1280,1000"))
 
 

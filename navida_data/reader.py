@@ -272,7 +272,7 @@ class Reader:
                 if hit >= 0:
                     return c, layout.shard_of(p), read_table(p, name).slice(hit, 1).to_pylist()[0]
         raise DatasetError(f"{self.root}: no sample with id {sample_id!r} (ids look like "
-                           f"'<episode_id>:ids:<chunk>' or '<episode_id>:vln:<instruction>:<chunk>')")
+                           f"'<episode_id>:ids:<record>:<chunk>' or '<episode_id>:vln:<record>:<chunk>')")
 
     def find_sample(self, sample_id: str) -> tuple[str, int, dict[str, Any]]:
         """(config, shard, row without images) of ``sample_id``; reads only the id column of each

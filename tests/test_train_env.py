@@ -27,7 +27,7 @@ def test_views_are_the_ingested_frames(synth_val_dataset):
     """Same renderer, settings and encoding as ingest: the start view equals the stored frame 0, and
     replaying the gt actions reproduces every stored frame."""
     ep = next(iter_episodes(synth_val_dataset, "val_unseen"))
-    frames = read_shard(synth_val_dataset, "frames", 1).to_pylist()
+    frames = [f for k in range(3) for f in read_shard(synth_val_dataset, "frames", k).to_pylist()]
     stored = [f["image"] for f in frames if f["episode_id"] == ep.episode_id]
     env = NavEnv(ep)
     views = [env.reset()]

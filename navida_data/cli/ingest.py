@@ -135,6 +135,8 @@ def _print(stage: dict, out: Path, resumed: int = 0) -> None:  # type: ignore[ty
     if resumed:
         rows["shards resumed"] = resumed
     console.print(kv_table(f"ingest → {out}", rows))
+    if counts.get("annotated_with_frames") and counts["annotated_with_frames"] < counts["input_episodes"]:
+        console.print(f"{counts['annotated_with_frames']} of {counts['input_episodes']} annotated episodes have frames")
     kinds = counts.get("rejects_by_kind") or {}
     if kinds:
         console.print(kv_table(f"rejected input episodes by reason (details in {out / 'rejects.jsonl'})", kinds))
@@ -175,11 +177,13 @@ def streamvln(
     common: Common,
     annotations: Annotated[Path, typer.Option(help="annotations.json: [{id, video, instructions, actions}].")],
     root: Annotated[Path, typer.Option(help="Directory holding <video>/rgb/<n>.jpg.")],
+    min_actions: Annotated[int, typer.Option(
+        "--min-actions", help="Skip entries with fewer actions entries (StreamVLN's loader uses 4); 0 keeps all.")] = 0,
 ) -> None:
     """Ingest StreamVLN's layout (the -1 placeholder, STOP appended, one sample per instruction)."""
     from navida_data.sources.streamvln import StreamVLNConfig, StreamVLNSource
 
-    common.run(StreamVLNSource(StreamVLNConfig(annotations, root, common.check)))
+    common.run(StreamVLNSource(StreamVLNConfig(annotations, root, common.check, min_actions)))
 
 
 @command("vlnce", "Example: navida-data ingest vlnce --episodes val_seen.json.gz --gt val_seen_gt.json.gz "

@@ -38,9 +38,12 @@ R2R_VAL_SEEN = SHARED / "data" / "r2r-ce" / "val_seen"
 
 
 def build_synthetic(root: Path, episodes: int = 6, seed: int = 0, shard_episodes: int = 3, workers: Any = 1,
-                    embed: bool = False) -> Path:
-    """``workers``: a number of local workers, or an engine."""
-    run_ingest(SyntheticSource(SyntheticConfig(episodes=episodes, seed=seed, episodes_per_scene=3)), root,
+                    embed: bool = False, episodes_per_scene: int = 3, val_every: int | None = None) -> Path:
+    """A complete synthetic dataset at ``root``. ``workers``: a number of local workers, or an engine;
+    ``val_every``: every k-th scene is val_unseen (the source's default when None)."""
+    extra = {} if val_every is None else {"val_every": val_every}
+    src = SyntheticSource(SyntheticConfig(episodes=episodes, seed=seed, episodes_per_scene=episodes_per_scene, **extra))
+    run_ingest(src, root,
                IngestConfig(max_episodes=shard_episodes), engine=workers)
     run_chunk(root, HPACConfig(seed=seed), workers)
     run_build_ids(root, IDSConfig(embed_images=embed), workers)
@@ -65,10 +68,4 @@ def r2r_gt() -> dict[str, dict]:
 @pytest.fixture(scope="session")
 def synth_val_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A complete 6-episode synthetic dataset with a ``val_unseen`` scene (episodes 4, 5; 3 shards)."""
-    root = tmp_path_factory.mktemp("synthval") / "d"
-    run_ingest(SyntheticSource(SyntheticConfig(episodes=6, seed=0, episodes_per_scene=2, val_every=3)), root,
-               IngestConfig(workers=1, max_episodes=3))
-    run_chunk(root, HPACConfig(seed=0), 1)
-    run_build_ids(root, IDSConfig(), 1)
-    run_build_vln(root, VLNConfig(), 1)
-    return root
+    return build_synthetic(tmp_path_factory.mktemp("synthval") / "d", episodes_per_scene=2, val_every=3)

@@ -6,26 +6,17 @@ import pytest
 import yaml
 from huggingface_hub import DatasetCard
 
-from navida_data.chunking import run_chunk
-from navida_data.hpac import HPACConfig
-from navida_data.ingest import IngestConfig, plan_shards, run_ingest
+from navida_data.ingest import plan_shards
 from navida_data.manifest import load_manifest
-from navida_data.samples.ids import IDSConfig, run_build_ids
-from navida_data.samples.vln import VLNConfig, run_build_vln
 from navida_data.sources.base import TaskSize
-from navida_data.sources.synthetic import SyntheticConfig, SyntheticSource
+from tests.conftest import build_synthetic
 
 
 @pytest.fixture(scope="module")
 def with_val(tmp_path_factory):
     """8 synthetic episodes, one per scene, every 3rd scene val_unseen (episodes 2 and 5), shards of 3."""
-    d = tmp_path_factory.mktemp("splits") / "d"
-    run_ingest(SyntheticSource(SyntheticConfig(episodes=8, seed=4, episodes_per_scene=1, val_every=3)), d,
-               IngestConfig(workers=1, max_episodes=3))
-    run_chunk(d, HPACConfig(seed=4), 1)
-    run_build_ids(d, IDSConfig(), 1)
-    run_build_vln(d, VLNConfig(), 1)
-    return d
+    return build_synthetic(tmp_path_factory.mktemp("splits") / "d", episodes=8, seed=4, episodes_per_scene=1,
+                           val_every=3)
 
 
 def test_shards_hold_one_split_each():

@@ -61,7 +61,7 @@ def is_dataset(root: Path) -> bool:
         doc = json.loads(p.read_text())
     except (OSError, ValueError):
         return False
-    return isinstance(doc, dict) and doc.get("package") == "navida-data" and "format_version" in doc
+    return isinstance(doc, dict) and "format_version" in doc and doc.get("package", "navida-data") == "navida-data"
 
 
 def foreign_entries(root: Path) -> list[str]:

@@ -37,11 +37,11 @@ BATCH = 8
 
 
 def _build(tmp: Path, episodes: int) -> Path:
-    from navida_data.chunking import run_chunk
-    from navida_data.hpac import HPACConfig
-    from navida_data.ingest import IngestConfig, run_ingest
-    from navida_data.samples.vln import VLNConfig, run_build_vln
+    from navida_data.core.hpac import HPACConfig
     from navida_data.sources.synthetic import SyntheticConfig, SyntheticSource
+    from navida_data.stages.chunk import run_chunk
+    from navida_data.stages.ingest import IngestConfig, run_ingest
+    from navida_data.stages.vln import VLNConfig, run_build_vln
 
     root = tmp / "loader-bench"
     run_ingest(SyntheticSource(SyntheticConfig(episodes=episodes, seed=0, instructions_per_episode=3)), root,

@@ -29,10 +29,10 @@ from mcap.writer import CompressionType, Writer  # noqa: E402
 from mcap_ros2._dynamic import serialize_dynamic  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
-from navida_data.actions import Pose, Units, rollout  # noqa: E402
-from navida_data.discretise import Track, discretise  # noqa: E402
-from navida_data.ingest import IngestConfig, run_ingest  # noqa: E402
+from navida_data.core.actions import Pose, Units, rollout  # noqa: E402
+from navida_data.core.discretise import Track, discretise  # noqa: E402
 from navida_data.sources.mcap import McapConfig, McapSource  # noqa: E402
+from navida_data.stages.ingest import IngestConfig, run_ingest  # noqa: E402
 
 
 def write_camera_log(path: Path, mb: float, seed: int = 0) -> dict[str, float]:

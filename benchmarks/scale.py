@@ -319,7 +319,7 @@ def bench_ray(ctx: Context) -> list[Result]:
 
 def bench_hpac(ctx: Context) -> list[Result]:
     """5: atomic actions chunked per second on one core, generator set-up included."""
-    from navida_data.hpac import HPACConfig, chunk_episode
+    from navida_data.core.hpac import HPACConfig, chunk_episode
 
     actions = _gt_actions()
     repeat = 3 if ctx.quick else 20

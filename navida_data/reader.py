@@ -27,11 +27,11 @@ import numpy as np
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from navida_data import layout
 from navida_data.errors import ConfigError, DatasetError
-from navida_data.manifest import load_manifest
-from navida_data.schemas import check_schema
-from navida_data.shards import iter_batches, read_table, shard_files, table_schema_name
+from navida_data.storage import layout
+from navida_data.storage.manifest import load_manifest
+from navida_data.storage.schemas import check_schema
+from navida_data.storage.shards import iter_batches, read_table, shard_files, table_schema_name
 
 DEFAULT_SIZE = (308, 252)
 """NaVIDA's training resolution, (width, height): its collate resizes every image to it."""

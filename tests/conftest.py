@@ -17,12 +17,12 @@ os.environ.setdefault("HF_DATASETS_OFFLINE", "1")
 os.environ["HF_HOME"] = tempfile.mkdtemp(prefix="navida-test-hf-")
 os.environ["HF_DATASETS_CACHE"] = os.path.join(os.environ["HF_HOME"], "datasets")
 
-from navida_data.chunking import run_chunk  # noqa: E402
-from navida_data.hpac import HPACConfig  # noqa: E402
-from navida_data.ingest import IngestConfig, run_ingest  # noqa: E402
-from navida_data.samples.ids import IDSConfig, run_build_ids  # noqa: E402
-from navida_data.samples.vln import VLNConfig, run_build_vln  # noqa: E402
+from navida_data.core.hpac import HPACConfig  # noqa: E402
 from navida_data.sources.synthetic import SyntheticConfig, SyntheticSource  # noqa: E402
+from navida_data.stages.chunk import run_chunk  # noqa: E402
+from navida_data.stages.ids import IDSConfig, run_build_ids  # noqa: E402
+from navida_data.stages.ingest import IngestConfig, run_ingest  # noqa: E402
+from navida_data.stages.vln import VLNConfig, run_build_vln  # noqa: E402
 
 
 def _shared() -> Path:

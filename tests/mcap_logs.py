@@ -22,7 +22,7 @@ from mcap.writer import CompressionType, IndexType, Writer
 from mcap_ros2._dynamic import serialize_dynamic
 from rosbags.typesys import Stores, get_typestore
 
-from navida_data.actions import Pose, Units, rollout
+from navida_data.core.actions import Pose, Units, rollout
 
 TRUTH = (
     [1, 1, 1, 2, 2, 2, 1, 1, 1, 1, 3, 3, 3, 3, 3, 1, 1, 1, 0],

@@ -2,7 +2,7 @@ import math
 
 import pytest
 
-from navida_data.actions import Action, Pose, Units, forward_positions, ids_score, rollout, yaw_from_quaternion
+from navida_data.core.actions import Action, Pose, Units, forward_positions, ids_score, rollout, yaw_from_quaternion
 from navida_data.errors import ConfigError
 
 

@@ -3,12 +3,12 @@ import shutil
 import pyarrow.parquet as pq
 import pytest
 
-from navida_data import layout
-from navida_data.chunking import Record, chunk_rows, row_records, run_chunk
+from navida_data.core.hpac import HPACConfig, IdsPer, chunk_episode, record_key
 from navida_data.errors import ConfigError
-from navida_data.hpac import HPACConfig, IdsPer, chunk_episode, record_key
-from navida_data.manifest import load_manifest
-from navida_data.shards import shard_files
+from navida_data.stages.chunk import Record, chunk_rows, row_records, run_chunk
+from navida_data.storage import layout
+from navida_data.storage.manifest import load_manifest
+from navida_data.storage.shards import shard_files
 from tests.test_ingest import tree
 
 

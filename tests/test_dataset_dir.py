@@ -15,13 +15,13 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from navida_data import layout
 from navida_data.cli.main import app
-from navida_data.dataset_dir import dataset_lock, is_dataset
 from navida_data.errors import DatasetError
-from navida_data.ingest import IngestConfig, run_ingest
-from navida_data.manifest import load_manifest
 from navida_data.sources.synthetic import SyntheticConfig, SyntheticSource
+from navida_data.stages.ingest import IngestConfig, run_ingest
+from navida_data.storage import layout
+from navida_data.storage.dataset_dir import dataset_lock, is_dataset
+from navida_data.storage.manifest import load_manifest
 from tests.conftest import build_synthetic
 
 runner = CliRunner()
@@ -193,8 +193,8 @@ def test_resume_rebuilds_a_same_size_corrupted_shard(tmp_path):
     res = run_ingest(SyntheticSource(SyntheticConfig(episodes=2, seed=0, episodes_per_scene=3)), d,
                      IngestConfig(workers=1, max_episodes=1))
     assert res.resumed_shards == 1  # shard 1 was rebuilt, not trusted
-    from navida_data.chunking import run_chunk
-    from navida_data.hpac import HPACConfig
+    from navida_data.core.hpac import HPACConfig
+    from navida_data.stages.chunk import run_chunk
 
     assert run_chunk(d, HPACConfig(seed=0), 1)["resumed_shards"] == 1
     assert all_files(d) == all_files(ref)

@@ -4,8 +4,8 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from navida_data.actions import Action, Pose, Units, rollout
-from navida_data.discretise import (
+from navida_data.core.actions import Action, Pose, Units, rollout
+from navida_data.core.discretise import (
     Track,
     discretise,
     gap_threshold_s,

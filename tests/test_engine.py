@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from navida_data.engine import EngineConfig, LocalEngine, make_engine
 from navida_data.errors import ConfigError, InputError
-from navida_data.ingest import IngestConfig, run_ingest
 from navida_data.sources.navida import NavidaConfig, NavidaSource
+from navida_data.stages.engine import EngineConfig, LocalEngine, make_engine
+from navida_data.stages.ingest import IngestConfig, run_ingest
 from tests.fixtures import navida_line, write_navida
 
 
@@ -112,7 +112,7 @@ def test_pool_workers_exit_when_the_main_process_is_killed(tmp_path):
     """issue 6 item 12: SIGKILL the main process while two workers are busy; they must go too."""
     script = textwrap.dedent("""
         import sys, time
-        from navida_data.engine import ordered_map
+        from navida_data.stages.engine import ordered_map
 
         def slow(x):
             time.sleep(60)
@@ -189,10 +189,10 @@ def local_ray():
 def test_ray_engine_gives_the_same_bytes_as_one_and_two_local_workers(tmp_path, local_ray):
     """Determinism: shards, rejects.jsonl, manifest and card identical on 1 and 2 local workers and Ray,
     every stage with and without embedded images."""
-    from navida_data.chunking import run_chunk
-    from navida_data.hpac import HPACConfig
-    from navida_data.samples.ids import IDSConfig, run_build_ids
-    from navida_data.samples.vln import VLNConfig, run_build_vln
+    from navida_data.core.hpac import HPACConfig
+    from navida_data.stages.chunk import run_chunk
+    from navida_data.stages.ids import IDSConfig, run_build_ids
+    from navida_data.stages.vln import VLNConfig, run_build_vln
 
     src = navida_input(tmp_path / "in", n=7, bad=2)
     trees = []

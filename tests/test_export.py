@@ -7,7 +7,7 @@ from navida_data.cli.main import app
 from navida_data.errors import DatasetError
 from navida_data.export import ExportConfig, export_messages, export_navida_jsonl
 from navida_data.reader import Reader
-from navida_data.shards import read_shard
+from navida_data.storage.shards import read_shard
 
 
 def uniform_sample_with_ends(data, n):

@@ -5,9 +5,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from navida_data.actions import Units
+from navida_data.core.actions import Units
+from navida_data.core.grammar import Style, SubAction, expand, parse, read_model_output, render
 from navida_data.errors import GrammarError
-from navida_data.grammar import Style, SubAction, expand, parse, read_model_output, render
 
 S = SubAction
 

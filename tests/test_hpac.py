@@ -2,9 +2,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from navida_data.core.grammar import expand
+from navida_data.core.hpac import HPACConfig, chunk_episode, hpac, stable_seed
 from navida_data.errors import ConfigError
-from navida_data.grammar import expand
-from navida_data.hpac import HPACConfig, chunk_episode, hpac, stable_seed
 
 actions_st = st.lists(st.integers(1, 3), min_size=0, max_size=120).map(lambda a: a + [0])
 cfg_st = st.builds(HPACConfig, p=st.floats(0, 1), n=st.integers(1, 5), max_units=st.integers(1, 3),

@@ -4,12 +4,12 @@ from pathlib import Path
 
 import pytest
 
-from navida_data import layout
 from navida_data.errors import DatasetError, InputError, TooManyRejects
-from navida_data.ingest import IngestConfig, run_ingest
-from navida_data.manifest import load_manifest
 from navida_data.sources.base import Episode
 from navida_data.sources.synthetic import SyntheticConfig, SyntheticSource
+from navida_data.stages.ingest import IngestConfig, run_ingest
+from navida_data.storage import layout
+from navida_data.storage.manifest import load_manifest
 
 CFG = SyntheticConfig(episodes=7, seed=2, episodes_per_scene=4)
 
@@ -116,8 +116,8 @@ def test_refuses_to_mix_datasets(tmp_path):
 from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from navida_data.ingest import changes, plan_shards  # noqa: E402
 from navida_data.sources.base import TaskSize  # noqa: E402
+from navida_data.stages.ingest import changes, plan_shards  # noqa: E402
 from tests.fixtures import navida_line, write_navida  # noqa: E402
 
 
@@ -258,7 +258,7 @@ def test_changes_names_each_changed_field():
 def test_shard_jobs_carry_no_frame_bytes(tmp_path):
     import pickle
 
-    from navida_data.ingest import _ShardJob
+    from navida_data.stages.ingest import _ShardJob
 
     src, _ = _navida(tmp_path / "in", n=4)
     tasks = tuple(src.iter_tasks())

@@ -1,7 +1,7 @@
 import pytest
 
 from navida_data.errors import DatasetError
-from navida_data.inspect_sample import contact_sheet
+from navida_data.reports.inspect import contact_sheet
 
 
 def test_contact_sheets_for_ids_and_vln(synth_dataset, tmp_path):

@@ -8,7 +8,7 @@ from torch.utils.data import DataLoader
 
 from navida_data.errors import ConfigError
 from navida_data.reader import Decode, Reader
-from navida_data.shards import read_shard
+from navida_data.storage.shards import read_shard
 from navida_data.train.loader import LoaderConfig, NavidaDataset, collate, shuffled, worker_shards
 from tests.conftest import build_synthetic
 

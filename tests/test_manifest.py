@@ -6,9 +6,9 @@ import pytest
 import yaml
 from huggingface_hub import DatasetCard
 
-from navida_data.ingest import plan_shards
-from navida_data.manifest import load_manifest
 from navida_data.sources.base import TaskSize
+from navida_data.stages.ingest import plan_shards
+from navida_data.storage.manifest import load_manifest
 from tests.conftest import build_synthetic
 
 
@@ -63,7 +63,7 @@ def test_the_card_snippet_resolves_a_samples_frames(with_val):
 
 
 def test_real_source_license_is_stated_per_source(tmp_path):
-    from navida_data.manifest import LICENSES, card_data
+    from navida_data.storage.manifest import LICENSES, card_data
 
     m = load_manifest(tmp_path, required=False)
     m["stages"]["ingest"] = {"complete": True, "source": {"source": "vlnce"},

@@ -5,15 +5,15 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from navida_data.chunking import run_chunk
+from navida_data.core.hpac import HPACConfig
 from navida_data.errors import DatasetError
-from navida_data.hpac import HPACConfig
-from navida_data.ingest import IngestConfig, run_ingest
 from navida_data.reader import DEFAULT_SIZE, Decode, Reader, ShardFrames, decode_image
-from navida_data.samples.ids import IDSConfig, run_build_ids
-from navida_data.samples.vln import VLNConfig, run_build_vln
-from navida_data.shards import WriterConfig, read_shard, shard_files
 from navida_data.sources.synthetic import SyntheticConfig, SyntheticSource
+from navida_data.stages.chunk import run_chunk
+from navida_data.stages.ids import IDSConfig, run_build_ids
+from navida_data.stages.ingest import IngestConfig, run_ingest
+from navida_data.stages.vln import VLNConfig, run_build_vln
+from navida_data.storage.shards import WriterConfig, read_shard, shard_files
 
 
 def _frames(root, shard):

@@ -22,7 +22,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from navida_data.hpac import HPACConfig, record_draws, record_key
+from navida_data.core.hpac import HPACConfig, record_draws, record_key
 from tests.conftest import R2R_VAL_SEEN
 from tests.test_cli import ok
 

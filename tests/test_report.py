@@ -17,18 +17,18 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from navida_data.chunking import run_chunk
 from navida_data.cli.main import app
+from navida_data.core.hpac import HPACConfig
 from navida_data.errors import ConfigError, DatasetError
-from navida_data.hpac import HPACConfig
-from navida_data.ingest import IngestConfig, run_ingest
-from navida_data.manifest import load_manifest
-from navida_data.report import ReportConfig, build_report
-from navida_data.report.build import MARKER, slug
-from navida_data.report.data import EpisodeRef, choose_episodes
-from navida_data.shards import WriterConfig
+from navida_data.reports.site import ReportConfig, build_report
+from navida_data.reports.site.build import MARKER, slug
+from navida_data.reports.site.data import EpisodeRef, choose_episodes
 from navida_data.sources.navida import NavidaConfig, NavidaSource
 from navida_data.sources.synthetic import SyntheticConfig, SyntheticSource
+from navida_data.stages.chunk import run_chunk
+from navida_data.stages.ingest import IngestConfig, run_ingest
+from navida_data.storage.manifest import load_manifest
+from navida_data.storage.shards import WriterConfig
 from tests.fixtures import navida_line, write_navida
 
 VOID = {"area", "base", "br", "col", "embed", "hr", "img", "input", "link", "meta", "source", "track", "wbr"}
@@ -282,8 +282,8 @@ def test_cli_report_and_one_line_errors(synth_dataset: Path, tmp_path: Path) -> 
 
 def test_episode_without_frames_poses_or_instructions_still_renders() -> None:
     """A frameless robot log (no language, no poses): the page shows its actions and chunks and says what is missing."""
-    from navida_data.report.data import EpisodeData
-    from navida_data.report.html import episode_page
+    from navida_data.reports.site.data import EpisodeData
+    from navida_data.reports.site.html import episode_page
 
     row = {"episode_id": "robot/run 1", "source": "mcap", "split": "train", "scene_id": "lab", "trajectory_id": None,
            "source_episode_ids": ["robot/run 1"], "instructions": [], "actions": [1, 1, 2, 0], "poses": None,

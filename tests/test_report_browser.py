@@ -13,8 +13,8 @@ import cv2
 import numpy as np
 import pytest
 
-from navida_data.report import ReportConfig, build_report
-from navida_data.report.build import slug
+from navida_data.reports.site import ReportConfig, build_report
+from navida_data.reports.site.build import slug
 
 CHROMIUM = next((c for c in (os.environ.get("NAVIDA_CHROMIUM"), shutil.which("chromium"),
                              shutil.which("chromium-browser"), shutil.which("google-chrome")) if c), None)

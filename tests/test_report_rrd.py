@@ -14,7 +14,7 @@ from navida_data.errors import DatasetError
 rr = pytest.importorskip("rerun", reason="the viz extra (rerun-sdk) is not installed: pip install 'navida-data[viz]'")
 RrdReader = pytest.importorskip("rerun.chunk", reason="this rerun-sdk has no RrdReader").RrdReader
 
-from navida_data.report.rrd import export_rerun  # noqa: E402
+from navida_data.reports.site.rrd import export_rerun  # noqa: E402
 
 
 def read_back(path: Path) -> dict[str, list[dict]]:
@@ -62,8 +62,8 @@ def test_frameless_episode_with_gt_locations(tmp_path: Path) -> None:
 
     if not R2R_VAL_SEEN.exists():
         pytest.skip("shared R2R-CE data not present")
-    from navida_data.ingest import IngestConfig, run_ingest
     from navida_data.sources.vlnce import VLNCEConfig, VLNCESource
+    from navida_data.stages.ingest import IngestConfig, run_ingest
 
     ep, gt = write_vlnce_subset(R2R_VAL_SEEN, tmp_path / "in", 3)
     d = tmp_path / "d"

@@ -1,13 +1,13 @@
 import pyarrow.parquet as pq
 import pytest
 
+from navida_data.core.prompts import IDS_PROMPT, SYSTEM_PROMPT
 from navida_data.errors import ConfigError, DatasetError
-from navida_data.ingest import IngestConfig, run_ingest
-from navida_data.samples.ids import IDSConfig, ids_samples, run_build_ids
-from navida_data.samples.prompts import IDS_PROMPT, SYSTEM_PROMPT
-from navida_data.samples.vln import VLNConfig, history_steps, vln_samples
-from navida_data.shards import shard_files
 from navida_data.sources.base import Episode, Source
+from navida_data.stages.ids import IDSConfig, ids_samples, run_build_ids
+from navida_data.stages.ingest import IngestConfig, run_ingest
+from navida_data.stages.vln import VLNConfig, history_steps, vln_samples
+from navida_data.storage.shards import shard_files
 
 ROW = {"episode_id": "e", "source": "t", "split": "train", "forward_m": 0.25, "turn_deg": 15.0,
        "instructions": [{"text": "go to the red cabinet", "language": "en", "instruction_id": "0"},
@@ -114,8 +114,8 @@ class _NoFrames:
 
 
 def test_build_ids_without_frames_says_so(tmp_path):
-    from navida_data.chunking import run_chunk
-    from navida_data.hpac import HPACConfig
+    from navida_data.core.hpac import HPACConfig
+    from navida_data.stages.chunk import run_chunk
 
     src: Source = _NoFrames()
     run_ingest(src, tmp_path / "d", IngestConfig(workers=1))

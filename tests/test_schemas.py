@@ -5,7 +5,7 @@ import pyarrow as pa
 import pytest
 
 from navida_data.errors import SchemaError
-from navida_data.schemas import SCHEMAS, check_schema, schema_json, to_table
+from navida_data.storage.schemas import SCHEMAS, check_schema, schema_json, to_table
 
 SCHEMA_DIR = Path(__file__).resolve().parents[1] / "schemas"
 

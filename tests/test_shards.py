@@ -3,8 +3,8 @@ import os
 import pyarrow.parquet as pq
 import pytest
 
-from navida_data.schemas import to_table
-from navida_data.shards import ShardWriter, WriterConfig, read_shard, sha256_file, shard_files
+from navida_data.storage.schemas import to_table
+from navida_data.storage.shards import ShardWriter, WriterConfig, read_shard, sha256_file, shard_files
 
 
 def frames(n, start=0, size=1000):

@@ -8,12 +8,12 @@ import os
 
 import pytest
 
-from navida_data import layout
-from navida_data.ingest import IngestConfig, run_ingest
-from navida_data.shards import shard_files
 from navida_data.sources.base import check_image, jpeg_end
 from navida_data.sources.navida import NavidaConfig, NavidaSource
 from navida_data.sources.streamvln import StreamVLNConfig, StreamVLNSource
+from navida_data.stages.ingest import IngestConfig, run_ingest
+from navida_data.storage import layout
+from navida_data.storage.shards import shard_files
 from tests.fixtures import image, navida_line, streamvln_entry, write_navida, write_streamvln
 
 LOOSE = IngestConfig(workers=1, max_reject_fraction=1.0)

@@ -9,13 +9,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from navida_data.actions import heading
-from navida_data.chunking import run_chunk
+from navida_data.core.actions import heading
+from navida_data.core.hpac import HPACConfig
 from navida_data.errors import InputError
-from navida_data.hpac import HPACConfig
-from navida_data.ingest import IngestConfig, run_ingest
 from navida_data.sources.mcap import McapConfig, McapSource
 from navida_data.sources.mcap_topics import encode_raw, quaternion_yaw, ros_to_habitat
+from navida_data.stages.chunk import run_chunk
+from navida_data.stages.ingest import IngestConfig, run_ingest
 from tests.conftest import SHARED
 from tests.mcap_logs import TRUTH, chunk_offsets, corrupt_chunk, drive, image_for, jpeg_for, write_log
 
@@ -95,7 +95,7 @@ def test_real_turtlebot_log_two_episodes_at_the_gap(tmp_path):
     gap = (rows[1]["timestamps_ns"][0] - rows[0]["timestamps_ns"][-1]) / 1e9
     assert gap >= 1.76
     run_chunk(out, HPACConfig(seed=0), workers=1)
-    from navida_data.stats import collect
+    from navida_data.reports.stats import collect
 
     stats = collect(out)
     assert "FORWARD" in json.dumps(stats) and stats
@@ -197,7 +197,7 @@ def test_instruction_topic_and_logs_as_one_dataset(tmp_path):
 
 
 def test_end_to_end_ids_triplets_show_the_logged_images(tmp_path):
-    from navida_data.samples.ids import IDSConfig, run_build_ids
+    from navida_data.stages.ids import IDSConfig, run_build_ids
 
     log = tmp_path / "robot.mcap"
     d = write_log(log, "cdr_odom")
@@ -248,7 +248,7 @@ def test_cli_ingest_mcap_prints_the_topics_and_vln_skips_episodes_without_instru
 
 def test_pipeline_file_with_the_mcap_source(tmp_path):
     from navida_data.errors import ConfigError
-    from navida_data.pipeline import load_pipeline
+    from navida_data.stages.pipeline import load_pipeline
 
     log = tmp_path / "robot.mcap"
     write_log(log, "planar_json")

@@ -15,10 +15,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from navida_data.ingest import IngestConfig, run_ingest
 from navida_data.sources.navida import NavidaConfig, NavidaSource
 from navida_data.sources.streamvln import StreamVLNConfig, StreamVLNSource
 from navida_data.sources.vlnce import VLNCEConfig, VLNCESource
+from navida_data.stages.ingest import IngestConfig, run_ingest
 from tests.fixtures import write_navida, write_streamvln
 
 LOOSE = IngestConfig(workers=1, max_reject_fraction=1.0)

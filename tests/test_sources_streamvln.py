@@ -3,17 +3,17 @@ import json
 import pyarrow.parquet as pq
 import pytest
 
-from navida_data import layout
-from navida_data.chunking import run_chunk
+from navida_data.core.hpac import HPACConfig
 from navida_data.errors import DatasetError, InputError, TooManyRejects
-from navida_data.hpac import HPACConfig
-from navida_data.ingest import IngestConfig, run_ingest
-from navida_data.samples.ids import IDSConfig, run_build_ids
-from navida_data.samples.vln import VLNConfig, run_build_vln
-from navida_data.shards import shard_files
+from navida_data.reports.stats import collect
+from navida_data.reports.validate import validate
 from navida_data.sources.streamvln import StreamVLNConfig, StreamVLNSource
-from navida_data.stats import collect
-from navida_data.validate import validate
+from navida_data.stages.chunk import run_chunk
+from navida_data.stages.ids import IDSConfig, run_build_ids
+from navida_data.stages.ingest import IngestConfig, run_ingest
+from navida_data.stages.vln import VLNConfig, run_build_vln
+from navida_data.storage import layout
+from navida_data.storage.shards import shard_files
 from tests.fixtures import image, streamvln_entry, write_streamvln
 
 A = [1, 1, 2, 2, 2, 1, 1, 1, 1, 1, 3]  # recorded actions after the placeholder: 11, STOP never recorded

@@ -4,17 +4,17 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from navida_data.actions import Pose, Units, forward_positions, yaw_from_quaternion
-from navida_data.chunking import run_chunk
+from navida_data.core.actions import Pose, Units, forward_positions, yaw_from_quaternion
+from navida_data.core.hpac import HPACConfig
 from navida_data.errors import DatasetError
-from navida_data.hpac import HPACConfig
-from navida_data.ingest import IngestConfig, run_ingest
-from navida_data.samples.ids import IDSConfig, run_build_ids
-from navida_data.samples.vln import VLNConfig, run_build_vln
-from navida_data.shards import shard_files
+from navida_data.reports.stats import collect
+from navida_data.reports.validate import validate
 from navida_data.sources.vlnce import VLNCEConfig, VLNCESource
-from navida_data.stats import collect
-from navida_data.validate import validate
+from navida_data.stages.chunk import run_chunk
+from navida_data.stages.ids import IDSConfig, run_build_ids
+from navida_data.stages.ingest import IngestConfig, run_ingest
+from navida_data.stages.vln import VLNConfig, run_build_vln
+from navida_data.storage.shards import shard_files
 from tests.conftest import R2R_VAL_SEEN
 from tests.fixtures import write_frames_for, write_vlnce_subset
 

@@ -18,7 +18,7 @@ from tests.fixtures import navida_line, write_navida
 # process SIGKILLs its main process (and itself, when it is a pool worker) at the named commit
 WRAPPER = r"""
 import os, re, signal, sys
-import navida_data.shards as shards
+import navida_data.storage.shards as shards
 
 MAIN = os.getpid()
 pattern, when = os.environ["NAVIDA_TEST_KILL_AT"].split("|")

@@ -2,9 +2,9 @@ from collections import Counter
 
 import pyarrow.parquet as pq
 
-from navida_data.manifest import load_manifest
-from navida_data.shards import shard_files
-from navida_data.stats import collect, merge, plot, shard_stats, summarise
+from navida_data.reports.stats import collect, merge, plot, shard_stats, summarise
+from navida_data.storage.manifest import load_manifest
+from navida_data.storage.shards import shard_files
 
 
 def _shard(root, k):

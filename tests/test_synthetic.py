@@ -3,7 +3,7 @@ import math
 
 import pytest
 
-from navida_data.actions import Action, Pose, Units, rollout
+from navida_data.core.actions import Action, Pose, Units, rollout
 from navida_data.errors import ConfigError
 from navida_data.sources.synthetic import SyntheticConfig, SyntheticSource
 

@@ -9,8 +9,8 @@ import random
 import numpy as np
 import pytest
 
-from navida_data.actions import Action
-from navida_data.grammar import SubAction
+from navida_data.core.actions import Action
+from navida_data.core.grammar import SubAction
 from navida_data.train.agent import (
     OraclePolicy,
     StopPolicy,

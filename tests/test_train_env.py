@@ -8,9 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
-from navida_data.actions import Action, rollout
+from navida_data.core.actions import Action, rollout
 from navida_data.errors import DatasetError
-from navida_data.shards import read_shard
+from navida_data.storage.shards import read_shard
 from navida_data.train.env import NavEnv, iter_episodes
 from navida_data.world.floorplan import CELL_M
 

@@ -6,8 +6,8 @@ import random
 
 import pytest
 
-from navida_data.actions import Action, Units
-from navida_data.grammar import SubAction
+from navida_data.core.actions import Action, Units
+from navida_data.core.grammar import SubAction
 from navida_data.train.agent import evaluate_nav
 from navida_data.train.config import ModelConfig, Objective, TrainConfig
 from navida_data.train.evaluate import ModelPolicy, evaluate_ids, score_ids_text

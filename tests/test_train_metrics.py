@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from navida_data.actions import Action, Pose
-from navida_data.grammar import SubAction
+from navida_data.core.actions import Action, Pose
+from navida_data.core.grammar import SubAction
 from navida_data.train.metrics import dedup, dtw, episode_metrics, ids_score_of, ndtw, path_length, summarise
 
 

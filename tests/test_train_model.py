@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from navida_data.grammar import SubAction, render
+from navida_data.core.grammar import SubAction, render
 from navida_data.train.model import (
     BOS,
     EOS,

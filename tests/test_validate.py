@@ -4,9 +4,9 @@ import shutil
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from navida_data.schemas import get_schema
-from navida_data.shards import shard_files
-from navida_data.validate import validate
+from navida_data.reports.validate import validate
+from navida_data.storage.schemas import get_schema
+from navida_data.storage.shards import shard_files
 
 
 def copy(src, tmp_path):

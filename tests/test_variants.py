@@ -5,17 +5,17 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from navida_data.chunking import run_chunk
+from navida_data.core.grammar import SubAction, expand
+from navida_data.core.hpac import HPACConfig, episode_rng, record_key
+from navida_data.core.variants import IdsVariant, mcq_options, noise_actions
 from navida_data.errors import ConfigError
 from navida_data.export import ExportConfig, export_messages
-from navida_data.grammar import SubAction, expand
-from navida_data.hpac import HPACConfig, episode_rng, record_key
-from navida_data.manifest import card_metadata, load_manifest
 from navida_data.reader import Reader
-from navida_data.samples.ids import IDSConfig, run_build_ids
-from navida_data.samples.variants import IdsVariant, mcq_options, noise_actions
-from navida_data.samples.vln import VLNConfig, run_build_vln
-from navida_data.shards import read_shard
+from navida_data.stages.chunk import run_chunk
+from navida_data.stages.ids import IDSConfig, run_build_ids
+from navida_data.stages.vln import VLNConfig, run_build_vln
+from navida_data.storage.manifest import card_metadata, load_manifest
+from navida_data.storage.shards import read_shard
 
 
 @given(st.lists(st.integers(0, 3), max_size=60), st.integers(0, 2**32))

@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from navida_data.actions import Pose
+from navida_data.core.actions import Pose
 from navida_data.world.floorplan import generate_floorplan
 from navida_data.world.planner import walkable
 from navida_data.world.render import HEIGHT, WIDTH, Renderer

@@ -28,10 +28,10 @@ from navida_data.cli.options import (
     Workers,
 )
 from navida_data.cli.render import console, kv_table
-from navida_data.engine import Engine, EngineConfig
-from navida_data.ingest import DEFAULT_SHARD_EPISODES, IngestConfig, IngestResult, run_ingest
 from navida_data.sources.base import DEFAULT_MAX_PIXELS, Source
 from navida_data.sources.frames import FrameCheck
+from navida_data.stages.engine import Engine, EngineConfig
+from navida_data.stages.ingest import DEFAULT_SHARD_EPISODES, IngestConfig, IngestResult, run_ingest
 
 app = typer.Typer(help="Turn trajectories into a dataset directory (trajectories + frames).",
                   no_args_is_help=True)
@@ -114,7 +114,7 @@ def run_and_report(source: Source, out: Path, cfg: IngestConfig, overwrite: bool
                    engine: Engine | EngineConfig | None = None) -> IngestResult | None:
     """Run the ingest and print its summary tables, also when too many episodes were rejected."""
     from navida_data.errors import TooManyRejects
-    from navida_data.manifest import load_manifest
+    from navida_data.storage.manifest import load_manifest
 
     try:
         res = run_ingest(source, out, cfg, overwrite, engine)

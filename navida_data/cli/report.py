@@ -17,8 +17,8 @@ def stats(dataset: DatasetDir,
           as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of tables.")] = False,
           plot: Annotated[Path | None, typer.Option("--plot", help="Write the figures to this PNG.")] = None) -> None:
     """Chunk-size distributions (the paper's figures), action mix, lengths and counts."""
-    from navida_data.stats import collect
-    from navida_data.stats import plot as draw
+    from navida_data.reports.stats import collect
+    from navida_data.reports.stats import plot as draw
 
     s = collect(dataset)
     if plot is not None:
@@ -65,8 +65,8 @@ def validate(dataset: DatasetDir,
     """Check schemas, hashes and invariants; replay episodes that carry ground truth."""
     from dataclasses import asdict
 
-    from navida_data.validate import MAX_LISTED
-    from navida_data.validate import validate as run
+    from navida_data.reports.validate import MAX_LISTED
+    from navida_data.reports.validate import validate as run
 
     rep = run(dataset, hashes=not no_hashes, replay_tolerance_m=tolerance)
     if as_json:
@@ -103,7 +103,7 @@ def inspect(dataset: DatasetDir,
             sample: Annotated[str, typer.Option("--sample", help="Sample id, e.g. synth-s0-000000:ids:00:000.")],
             out: Annotated[Path, typer.Option("--out", "-o", help="PNG to write.")]) -> None:
     """Draw one sample's images with its prompt and target to a PNG contact sheet."""
-    from navida_data.inspect_sample import contact_sheet
+    from navida_data.reports.inspect import contact_sheet
 
     row = contact_sheet(dataset, sample, out)
     console.print(kv_table(row["sample_id"], {"target": row["target_text"],
@@ -114,7 +114,7 @@ def inspect(dataset: DatasetDir,
 def schemas(out: Annotated[Path, typer.Option("--out", "-o", help="Directory for the JSON files.")] = Path("schemas")
             ) -> None:
     """Export the versioned Arrow schemas as JSON (the files in schemas/)."""
-    from navida_data.schemas import export_schemas
+    from navida_data.storage.schemas import export_schemas
 
     for p in export_schemas(out):
         console.print(str(p))

@@ -23,7 +23,7 @@ def report(dataset: DatasetDir,
     """Write a static HTML report (overview, rejects, figures, episodes, samples) that opens from file://."""
     import time
 
-    from navida_data.report import ReportConfig, build_report
+    from navida_data.reports.site import ReportConfig, build_report
 
     t0 = time.perf_counter()
     res = build_report(dataset, out, ReportConfig(episodes=episodes, episode_ids=tuple(episode or ()), seed=seed,
@@ -40,7 +40,7 @@ def export_rerun(dataset: DatasetDir,
                  out: Annotated[Path, typer.Option("--out", "-o", help="The .rrd file to write.", show_default=False)],
                  ) -> None:
     """One episode as a Rerun recording: frames, 3D path, actions and chunks on a step timeline (viz extra)."""
-    from navida_data.report.rrd import export_rerun as run
+    from navida_data.reports.site.rrd import export_rerun as run
 
     res = run(dataset, episode, out)
     console.print(kv_table(f"rerun → {out}", {"episode": res.episode_id, "steps": res.steps, "frames": res.frames,

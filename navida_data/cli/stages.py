@@ -9,9 +9,9 @@ import typer
 
 from navida_data.cli.options import DatasetDir, EmbedImages, EngineName, OutDir, Overwrite, Seed, Workers
 from navida_data.cli.render import console, stage_summary
-from navida_data.grammar import Style
-from navida_data.hpac import IdsPer
-from navida_data.samples.variants import IdsVariant
+from navida_data.core.grammar import Style
+from navida_data.core.hpac import IdsPer
+from navida_data.core.variants import IdsVariant
 
 StyleOpt = Annotated[Style, typer.Option("--style", help="Text style of the targets.")]
 
@@ -32,9 +32,9 @@ def chunk(
     workers: Workers = 0, engine: EngineName = "local",
 ) -> None:
     """HPAC-chunk every record (one instruction of one input episode), independently for VLN and IDS."""
-    from navida_data.chunking import run_chunk
-    from navida_data.engine import EngineConfig
-    from navida_data.hpac import HPACConfig
+    from navida_data.core.hpac import HPACConfig
+    from navida_data.stages.chunk import run_chunk
+    from navida_data.stages.engine import EngineConfig
 
     entry = run_chunk(dataset, HPACConfig(p=p, n=n, max_units=max_units, seed=seed,
                                           shared_chunking=shared_chunking, ids_per=ids_per),
@@ -56,8 +56,8 @@ def build_ids(dataset: DatasetDir, embed_images: EmbedImages = False, style: Sty
               seed: Annotated[int, typer.Option("--seed", help="Seed of the variant's draws.")] = 0,
               workers: Workers = 0, engine: EngineName = "local") -> None:
     """Build IDS triplets (current view, goal view, chunk) from the chunks."""
-    from navida_data.engine import EngineConfig
-    from navida_data.samples.ids import IDSConfig, run_build_ids
+    from navida_data.stages.engine import EngineConfig
+    from navida_data.stages.ids import IDSConfig, run_build_ids
 
     cfg = IDSConfig(embed_images=embed_images, style=style, chunking=chunking, variant=variant,
                     sources=tuple(x.strip() for x in sources.split(",") if x.strip()), seed=seed)
@@ -70,8 +70,8 @@ def build_vln(dataset: DatasetDir,
               embed_images: EmbedImages = False, style: StyleOpt = Style.navida, chunking: Chunking = "",
               workers: Workers = 0, engine: EngineName = "local") -> None:
     """Build chunked VLN samples (instruction, history, current view -> chunk)."""
-    from navida_data.engine import EngineConfig
-    from navida_data.samples.vln import VLNConfig, run_build_vln
+    from navida_data.stages.engine import EngineConfig
+    from navida_data.stages.vln import VLNConfig, run_build_vln
 
     cfg = VLNConfig(embed_images=embed_images, style=style, history=history, chunking=chunking)
     stage_summary(f"build-vln → {dataset} ({cfg.config_name()})",
@@ -87,13 +87,13 @@ def build(pipeline: Annotated[Path, typer.Argument(help="Pipeline config (TOML).
     """Run every stage of a declarative pipeline config."""
     from dataclasses import replace
 
-    from navida_data.chunking import run_chunk
     from navida_data.cli.ingest import run_and_report
-    from navida_data.dataset_dir import writing
-    from navida_data.engine import make_engine
-    from navida_data.pipeline import load_pipeline
-    from navida_data.samples.ids import run_build_ids
-    from navida_data.samples.vln import run_build_vln
+    from navida_data.stages.chunk import run_chunk
+    from navida_data.stages.engine import make_engine
+    from navida_data.stages.ids import run_build_ids
+    from navida_data.stages.pipeline import load_pipeline
+    from navida_data.stages.vln import run_build_vln
+    from navida_data.storage.dataset_dir import writing
 
     pl = load_pipeline(pipeline)  # the whole file is validated before any work
     w = make_engine(replace(pl.engine, workers=pl.engine.workers if workers is None else workers,

@@ -12,7 +12,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from navida_data.cli.options import DatasetDir
 from navida_data.cli.render import console, kv_table
-from navida_data.shards import write_bytes_atomic
+from navida_data.storage.shards import write_bytes_atomic
 from navida_data.train.config import Objective
 
 Checkpoint = Annotated[Path, typer.Argument(help="Checkpoint written by `navida-data train`.", show_default=False)]

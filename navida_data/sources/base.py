@@ -8,7 +8,7 @@ A source may also return a bare :class:`Episode` or raise an ``InputError`` for 
 episode. An *input episode* is one annotation record of the source (a JSONL line, a StreamVLN
 entry, a VLN-CE episode); records that share a trajectory become one row with several
 instructions, so frames are stored once; chunks and samples are still made per record (see
-:mod:`navida_data.chunking`).
+:mod:`navida_data.stages.chunk`).
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ Planning (main process) reads each log once, linearly (:mod:`~navida_data.source
 it decodes the pose messages, notes only the time and location of each image message, picks
 the topics (by schema when not given; odometry first among poses), picks one clock for
 everything (``header.stamp`` when the images and poses all carry it, else the log time), and
-discretises the pose track (:mod:`navida_data.discretise`). Each resulting episode is a task;
+discretises the pose track (:mod:`navida_data.core.discretise`). Each resulting episode is a task;
 its worker reads back only the image messages the episode uses (observation ``k`` is the image
 nearest in time to the pose the agent was anchored to before action ``k``), so memory stays
 bounded whatever the log's size. Raw images are encoded to JPEG once (quality 95).
@@ -28,8 +28,8 @@ from typing import Any
 import numpy as np
 from mcap.records import Channel, Schema
 
-from navida_data.actions import Units
-from navida_data.discretise import BACKWARD_M, Track, discretise, gap_threshold_s, nearest_frames, split_track
+from navida_data.core.actions import Units
+from navida_data.core.discretise import BACKWARD_M, Track, discretise, gap_threshold_s, nearest_frames, split_track
 from navida_data.errors import ConfigError, InputError
 from navida_data.sources.base import Frame, Group, Loaded, PlannedSource, check_image, fingerprint_file
 from navida_data.sources.frames import FrameCheck

@@ -15,7 +15,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from navida_data.actions import wrap_angle
+from navida_data.core.actions import wrap_angle
 from navida_data.sources.mcap_decode import field, stamp_ns
 
 IMAGE_SCHEMAS = {

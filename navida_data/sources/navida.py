@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from navida_data.actions import Units
+from navida_data.core.actions import Units
 from navida_data.errors import ConfigError, InputError
 from navida_data.sources.base import Episode, Group, Loaded, PlannedSource, fingerprint_file
 from navida_data.sources.frames import FrameCheck, fit_frames, list_numbered, read_frames, safe_dir

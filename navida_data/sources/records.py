@@ -9,7 +9,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from navida_data.actions import VALID_ACTIONS, Action
+from navida_data.core.actions import VALID_ACTIONS, Action
 from navida_data.errors import InputError
 
 

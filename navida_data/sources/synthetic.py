@@ -12,9 +12,9 @@ from typing import Any
 
 import numpy as np
 
-from navida_data.actions import Pose, Units
+from navida_data.core.actions import Pose, Units
+from navida_data.core.hpac import stable_seed
 from navida_data.errors import ConfigError, InputError
-from navida_data.hpac import stable_seed
 from navida_data.sources.base import Episode, Frame, TaskSize
 from navida_data.world import render as render_mod
 from navida_data.world.floorplan import CELL_M, FloorPlan, generate_floorplan

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from navida_data.actions import Pose, Units, rollout, yaw_from_quaternion
+from navida_data.core.actions import Pose, Units, rollout, yaw_from_quaternion
 from navida_data.errors import ConfigError, InputError
 from navida_data.sources.base import Episode, Frame, Group, Loaded, PlannedSource, fingerprint_file
 from navida_data.sources.frames import FrameCheck, fit_frames, list_numbered, read_frames, safe_dir

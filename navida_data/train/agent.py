@@ -2,7 +2,7 @@
 
 The policy sees every view (the start view, then one per atomic action); when no action is
 pending it is asked for a chunk of text, which is read leniently
-(:func:`navida_data.grammar.read_model_output`: ``"stop"`` anywhere is STOP, no number is one unit,
+(:func:`navida_data.core.grammar.read_model_output`: ``"stop"`` anywhere is STOP, no number is one unit,
 unreadable sub-actions become one random move drawn from one generator seeded with the release's 41
 per evaluation run) and only the first 2 sub-actions are executed, one atomic action per step.
 
@@ -23,8 +23,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from navida_data.actions import Action
-from navida_data.grammar import (
+from navida_data.core.actions import Action
+from navida_data.core.grammar import (
     MAX_UNITS_PER_SUBACTION,
     RELEASE_EVAL_SEED,
     RELEASE_EXECUTED_SUBACTIONS,
@@ -32,7 +32,7 @@ from navida_data.grammar import (
     read_model_output,
     render,
 )
-from navida_data.shards import write_bytes_atomic
+from navida_data.storage.shards import write_bytes_atomic
 from navida_data.train.env import MAX_STEPS, NavEnv, NavEpisode, iter_episodes
 from navida_data.train.metrics import EpisodeMetrics, summarise
 

@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
+from navida_data.core.hpac import stable_seed
 from navida_data.errors import DatasetError
-from navida_data.hpac import stable_seed
 from navida_data.reader import Decode, Reader, decode_image
 from navida_data.train.config import ModelConfig
 from navida_data.train.model import Example, ids_example, vln_example

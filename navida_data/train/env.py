@@ -24,11 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from navida_data.actions import Action, Pose, Units, heading, wrap_angle
+from navida_data.core.actions import Action, Pose, Units, heading, wrap_angle
 from navida_data.errors import DatasetError
-from navida_data.manifest import load_manifest, shard_ids
-from navida_data.shards import read_shard
 from navida_data.sources.synthetic import load_scene
+from navida_data.storage.manifest import load_manifest, shard_ids
+from navida_data.storage.shards import read_shard
 from navida_data.train.metrics import EpisodeMetrics, dedup, episode_metrics
 from navida_data.world.floorplan import CELL_M
 from navida_data.world.planner import geodesic

@@ -25,8 +25,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from navida_data.actions import Pose, Units, ids_score, rollout
-from navida_data.grammar import SubAction, expand
+from navida_data.core.actions import Pose, Units, ids_score, rollout
+from navida_data.core.grammar import SubAction, expand
 
 SUCCESS_RADIUS_M = 3.0
 

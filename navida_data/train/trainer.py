@@ -25,7 +25,7 @@ import torch
 
 from navida_data import __version__
 from navida_data.errors import ConfigError, DatasetError
-from navida_data.shards import write_bytes_atomic
+from navida_data.storage.shards import write_bytes_atomic
 from navida_data.train.config import TrainConfig
 from navida_data.train.data import TrainingData, model_decode
 from navida_data.train.model import NavModel, Vocab, build_action_vocab, build_word_vocab, collate

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from navida_data.actions import Action, Pose
+from navida_data.core.actions import Action, Pose
 from navida_data.world.floorplan import FloorPlan
 
 NEAR_M = 1.4

@@ -13,7 +13,7 @@ import math
 import cv2
 import numpy as np
 
-from navida_data.actions import Action, Pose, Units, wrap_angle
+from navida_data.core.actions import Action, Pose, Units, wrap_angle
 from navida_data.world.floorplan import CELL_M, FloorPlan
 
 CLEARANCE_CELLS = 2.0

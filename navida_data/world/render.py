@@ -15,7 +15,7 @@ import math
 import cv2
 import numpy as np
 
-from navida_data.actions import Pose
+from navida_data.core.actions import Pose
 from navida_data.world.floorplan import CELL_M, COLOURS, WALL, WALL_TEXTURES, FloorPlan
 
 WIDTH, HEIGHT = 320, 240

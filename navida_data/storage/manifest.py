@@ -12,10 +12,11 @@ import json
 from pathlib import Path
 from typing import Any
 
-from navida_data import FORMAT_VERSION, __version__, layout
+from navida_data import FORMAT_VERSION, __version__
 from navida_data.errors import DatasetError
-from navida_data.schemas import SCHEMA_VERSION
-from navida_data.shards import write_bytes_atomic, write_json_atomic
+from navida_data.storage import layout
+from navida_data.storage.schemas import SCHEMA_VERSION
+from navida_data.storage.shards import write_bytes_atomic, write_json_atomic
 
 
 def load_manifest(root: Path, required: bool = True) -> dict[str, Any]:
@@ -140,7 +141,7 @@ def card_data(m: dict[str, Any], shard_split: dict[int, str]) -> Any:
     from datasets.info import DatasetInfosDict
     from huggingface_hub import DatasetCardData
 
-    from navida_data.schemas import get_schema
+    from navida_data.storage.schemas import get_schema
 
     stages = m.get("stages", {})
     configs: list[dict[str, Any]] = []

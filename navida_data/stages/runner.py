@@ -18,11 +18,11 @@ from dataclasses import asdict, dataclass, is_dataclass
 from pathlib import Path
 from typing import Any
 
-from navida_data import layout
-from navida_data.dataset_dir import dataset_lock
-from navida_data.engine import Engine, EngineConfig, make_engine, tracked
-from navida_data.manifest import load_manifest, require_stage, save_manifest, shard_ids
-from navida_data.shards import FileRecord, file_matches, remove_shard_files, remove_stale_tmp, write_json_atomic
+from navida_data.stages.engine import Engine, EngineConfig, make_engine, tracked
+from navida_data.storage import layout
+from navida_data.storage.dataset_dir import dataset_lock
+from navida_data.storage.manifest import load_manifest, require_stage, save_manifest, shard_ids
+from navida_data.storage.shards import FileRecord, file_matches, remove_shard_files, remove_stale_tmp, write_json_atomic
 
 ShardFn = Callable[[Path, int, Any], tuple[dict[str, list[FileRecord]], dict[str, int]]]
 UPSTREAM = {"chunk": ("ingest",), "ids": ("ingest", "chunk"), "vln": ("ingest", "chunk")}
@@ -88,7 +88,7 @@ def run_stage(root: Path, stage: str, params: Any, fn: ShardFn, engine: EngineLi
               desc: str | None = None, upstream: tuple[str, ...] | None = None) -> dict[str, Any]:
     """Run ``fn`` over every shard of the dataset at ``root``; returns the stage's manifest entry.
     ``upstream`` names the stages a named stage (``chunk_n1``, ``ids_mcq``) depends on.
-    The whole stage holds the dataset's writer lock (see :mod:`navida_data.dataset_dir`)."""
+    The whole stage holds the dataset's writer lock (see :mod:`navida_data.storage.dataset_dir`)."""
     load_manifest(root)  # a dataset, before anything is created in it
     with dataset_lock(root):
         return _run_locked(root, stage, params, fn, engine, desc, upstream or UPSTREAM[stage])

@@ -8,7 +8,7 @@ Rules (the README's "Safety" section states them for users):
   directory that is recognisably a dataset.
 * A non-empty directory that is not a dataset is refused, with or without ``--overwrite``: the
   files in it are the user's.
-* ``--overwrite`` removes only what a dataset owns (:data:`navida_data.layout.OWNED`: its tables,
+* ``--overwrite`` removes only what a dataset owns (:data:`navida_data.storage.layout.OWNED`: its tables,
   manifest, card, rejects, progress records, lock and their temporary files), and refuses, naming
   the directory and the entries, when the directory holds anything else.
 * Every command that writes holds one exclusive ``fcntl.flock`` lock on ``DIR/.navida-data.lock``
@@ -35,8 +35,8 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
-from navida_data import layout
 from navida_data.errors import DatasetError
+from navida_data.storage import layout
 
 _held: dict[str, tuple[int, int]] = {}
 """Locks this process holds: resolved directory -> (file descriptor, depth)."""
@@ -179,8 +179,8 @@ def dataset_lock(root: Path) -> Iterator[None]:
 def writing(root: Path, overwrite: bool = False) -> Iterator[None]:
     """Check, lock and claim ``root`` for a command that writes it; ``overwrite`` first removes what
     the dataset owns. Everything the command writes happens inside this context."""
-    from navida_data.manifest import new_manifest
-    from navida_data.shards import write_json_atomic
+    from navida_data.storage.manifest import new_manifest
+    from navida_data.storage.shards import write_json_atomic
 
     check_out_dir(root, overwrite)
     with dataset_lock(root):

@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass
 from html import escape
 
-from navida_data.actions import heading
+from navida_data.core.actions import heading
 
 SIZE_PX = 440
 MARGIN_PX = 28

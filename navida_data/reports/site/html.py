@@ -7,11 +7,11 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from html import escape
 from typing import Any
 
-from navida_data import layout
-from navida_data.actions import Action, Units
-from navida_data.grammar import SubAction, render
-from navida_data.report.data import EpisodeData, EpisodeRef, RejectGroup
-from navida_data.report.svg import path_svg
+from navida_data.core.actions import Action, Units
+from navida_data.core.grammar import SubAction, render
+from navida_data.reports.site.data import EpisodeData, EpisodeRef, RejectGroup
+from navida_data.reports.site.svg import path_svg
+from navida_data.storage import layout
 
 ACTION_LABEL = {Action.STOP: ("■", "stop"), Action.FORWARD: ("↑", "forward"),
                 Action.TURN_LEFT: ("↰", "left"), Action.TURN_RIGHT: ("↱", "right")}

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from navida_data.actions import Pose, Units, forward_positions
+from navida_data.core.actions import Pose, Units, forward_positions
 
 ALTERNATIVE_TURN_DEG = (15.0, 30.0)
 

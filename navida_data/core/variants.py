@@ -16,7 +16,7 @@ from enum import StrEnum
 
 import numpy as np
 
-from navida_data.actions import Action
+from navida_data.core.actions import Action
 
 MCQ_PROMPT = (
     "Imagine you are a robot programmed for navigation tasks. You have been given an image of current view "

@@ -15,11 +15,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from navida_data.actions import Action, Units, heading
+from navida_data.core.actions import Action, Units, heading
 from navida_data.errors import ConfigError, DatasetError
-from navida_data.manifest import load_manifest
-from navida_data.report.data import choose_episodes, episode_index, iter_episode_data
-from navida_data.report.html import chunk_text, chunking_rows
+from navida_data.reports.site.data import choose_episodes, episode_index, iter_episode_data
+from navida_data.reports.site.html import chunk_text, chunking_rows
+from navida_data.storage.manifest import load_manifest
 
 HEADING_M = 0.3
 MEDIA_TYPES = {b"\xff\xd8": "image/jpeg", b"\x89P": "image/png"}

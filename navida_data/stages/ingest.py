@@ -22,13 +22,14 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from navida_data import layout
-from navida_data.dataset_dir import writing
-from navida_data.engine import Engine, EngineConfig, default_workers, make_engine, tracked
 from navida_data.errors import ConfigError, DatasetError, InputError, NavidaError, TooManyRejects
-from navida_data.manifest import load_manifest, save_manifest
-from navida_data.schemas import to_table
-from navida_data.shards import (
+from navida_data.sources.base import Episode, Loaded, Source, TaskSize, single_threaded_cv2
+from navida_data.stages.engine import Engine, EngineConfig, default_workers, make_engine, tracked
+from navida_data.storage import layout
+from navida_data.storage.dataset_dir import writing
+from navida_data.storage.manifest import load_manifest, save_manifest
+from navida_data.storage.schemas import to_table
+from navida_data.storage.shards import (
     ShardWriter,
     WriterConfig,
     file_matches,
@@ -37,7 +38,6 @@ from navida_data.shards import (
     write_bytes_atomic,
     write_json_atomic,
 )
-from navida_data.sources.base import Episode, Loaded, Source, TaskSize, single_threaded_cv2
 
 NOT_COUNTED_AS_REJECTS = frozenset({"filtered_language", "filtered_min_actions", "frames_not_released", "no_motion"})
 """Reject kinds that are selections asked for (--languages, --min-actions), known properties of
@@ -294,7 +294,7 @@ def run_ingest(source: Source, root: Path, cfg: IngestConfig, overwrite: bool = 
     interrupted ingest of the same input and config.
 
     ``root`` must be new, empty or a dataset; the whole ingest holds the dataset's writer lock (see
-    :mod:`navida_data.dataset_dir`). ``overwrite`` replaces what the dataset owns.
+    :mod:`navida_data.storage.dataset_dir`). ``overwrite`` replaces what the dataset owns.
     """
     with writing(root, overwrite):
         return _ingest_locked(source, root, cfg, engine)

@@ -11,16 +11,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from navida_data import layout
-from navida_data.actions import Units
-from navida_data.chunking import row_records
+from navida_data.core.actions import Units
+from navida_data.core.prompts import SYSTEM_PROMPT, vln_prompt
 from navida_data.errors import ConfigError, DatasetError
 from navida_data.reader import ShardFrames
-from navida_data.samples.common import SampleConfig, embed_images, load_inputs, target_fields
-from navida_data.samples.prompts import SYSTEM_PROMPT, vln_prompt
-from navida_data.schemas import to_table
-from navida_data.shards import FileRecord, ShardWriter
-from navida_data.stage import EngineLike, run_stage
+from navida_data.stages.chunk import row_records
+from navida_data.stages.runner import EngineLike, run_stage
+from navida_data.stages.samples import SampleConfig, embed_images, load_inputs, target_fields
+from navida_data.storage import layout
+from navida_data.storage.schemas import to_table
+from navida_data.storage.shards import FileRecord, ShardWriter
 
 
 @dataclass(frozen=True)

@@ -18,9 +18,9 @@ from enum import StrEnum
 
 import numpy as np
 
-from navida_data.actions import Action
+from navida_data.core.actions import Action
+from navida_data.core.grammar import SubAction
 from navida_data.errors import ConfigError
-from navida_data.grammar import SubAction
 
 TASKS = ("vln", "ids")
 

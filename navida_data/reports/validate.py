@@ -19,17 +19,17 @@ from typing import Any
 
 import pyarrow.parquet as pq
 
-from navida_data import layout
-from navida_data.actions import VALID_ACTIONS, Action, Units
-from navida_data.chunking import row_records
-from navida_data.engine import tracked
+from navida_data.core.actions import VALID_ACTIONS, Action, Units
+from navida_data.core.grammar import Style, SubAction, render
 from navida_data.errors import DatasetError, NavidaError
-from navida_data.grammar import Style, SubAction, render
-from navida_data.manifest import load_manifest, require_stage, shard_ids
-from navida_data.samples.vln import history_steps
-from navida_data.schemas import check_schema
-from navida_data.shards import iter_batches, read_table, sha256_file, shard_files, table_schema_name
 from navida_data.sources.base import PixelLimitExceeded, image_header
+from navida_data.stages.chunk import row_records
+from navida_data.stages.engine import tracked
+from navida_data.stages.vln import history_steps
+from navida_data.storage import layout
+from navida_data.storage.manifest import load_manifest, require_stage, shard_ids
+from navida_data.storage.schemas import check_schema
+from navida_data.storage.shards import iter_batches, read_table, sha256_file, shard_files, table_schema_name
 
 MAX_LISTED = 20
 REPLAY_TOLERANCE_M = 0.5
@@ -104,7 +104,7 @@ def _subs(chunk: dict[str, Any]) -> list[SubAction]:
 
 def validate(root: Path, hashes: bool = True, replay_tolerance_m: float = REPLAY_TOLERANCE_M) -> Report:
     """Validate the dataset at ``root``; never raises on a bad dataset, reports instead."""
-    from navida_data.replay import replay_episode
+    from navida_data.core.replay import replay_episode
 
     m = load_manifest(root)
     require_stage(m, root, "ingest", "navida-data ingest ...")

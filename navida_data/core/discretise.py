@@ -1,7 +1,7 @@
 """Turn a recorded pose track into VLN-CE atomic actions (pure; no I/O).
 
 A track is a time-ordered sequence of poses on the floor, already in the project's Habitat
-convention (see :mod:`navida_data.actions`: ``x``/``z`` is the floor, ``yaw`` about +y, TURN_LEFT
+convention (see :mod:`navida_data.core.actions`: ``x``/``z`` is the floor, ``yaw`` about +y, TURN_LEFT
 adds to ``yaw``). Discretisation has two steps:
 
 1. :func:`split_track` cuts the track into segments at time gaps longer than ``max_gap_s``
@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from navida_data.actions import Action, Units, heading, wrap_angle
+from navida_data.core.actions import Action, Units, heading, wrap_angle
 
 DEFAULT_MIN_GAP_S = 0.5
 GAP_MEDIAN_FACTOR = 5.0

@@ -21,12 +21,10 @@ import cv2
 import numpy as np
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from navida_data.engine import console
+from navida_data.core.replay import replay_episode
 from navida_data.errors import ConfigError, DatasetError
-from navida_data.manifest import load_manifest
-from navida_data.replay import replay_episode
-from navida_data.report import html
-from navida_data.report.data import (
+from navida_data.reports.site import html
+from navida_data.reports.site.data import (
     EpisodeData,
     choose_episodes,
     complete,
@@ -35,7 +33,9 @@ from navida_data.report.data import (
     reject_groups,
     split_counts,
 )
-from navida_data.report.figures import split_stats, write_figures
+from navida_data.reports.site.figures import split_stats, write_figures
+from navida_data.stages.engine import console
+from navida_data.storage.manifest import load_manifest
 
 MARKER = ".navida-report"
 ASSETS = ("style.css", "report.js")
@@ -152,7 +152,7 @@ def build_report(dataset: Path, out: Path, cfg: ReportConfig = ReportConfig()) -
 
 def _build(dataset: Path, out: Path, m: dict[str, Any], shards: list[int], cfg: ReportConfig) -> ReportResult:
     for a in ASSETS:
-        _write(out / "assets" / a, resources.files("navida_data.report").joinpath("static", a).read_bytes())
+        _write(out / "assets" / a, resources.files("navida_data.reports.site").joinpath("static", a).read_bytes())
     with Progress(TextColumn("[bold]report[/bold] {task.description:<10}"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), console=console, disable=os.environ.get("NAVIDA_NO_PROGRESS") == "1") as bar:
         t_stats = bar.add_task("statistics", total=len(shards) * 2)

@@ -7,9 +7,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from navida_data.report.data import complete, read_column, stage_files
-from navida_data.shards import shard_files
-from navida_data.stats import merge, plot, shard_stats, summarise
+from navida_data.reports.site.data import complete, read_column, stage_files
+from navida_data.reports.stats import merge, plot, shard_stats, summarise
+from navida_data.storage.shards import shard_files
 
 
 def split_stats(root: Path, m: dict[str, Any], shards: list[int],

@@ -14,25 +14,25 @@ from typing import Any
 
 import numpy as np
 
-from navida_data import layout
-from navida_data.actions import Action, Units
-from navida_data.chunking import chunk_to_dict
+from navida_data.core.actions import Action, Units
+from navida_data.core.hpac import HPACConfig, chunk_episode, episode_rng, record_key
+from navida_data.core.prompts import IDS_PROMPT, SYSTEM_PROMPT
+from navida_data.core.variants import LETTERS, IdsVariant, mcq_options, mcq_prompt, noise_actions
 from navida_data.errors import ConfigError
-from navida_data.hpac import HPACConfig, chunk_episode, episode_rng, record_key
-from navida_data.manifest import load_manifest
 from navida_data.reader import ShardFrames
-from navida_data.samples.common import SampleConfig, embed_images, load_inputs, target_fields
-from navida_data.samples.prompts import IDS_PROMPT, SYSTEM_PROMPT
-from navida_data.samples.variants import LETTERS, IdsVariant, mcq_options, mcq_prompt, noise_actions
-from navida_data.schemas import to_table
-from navida_data.shards import FileRecord, ShardWriter
-from navida_data.stage import EngineLike, run_stage
+from navida_data.stages.chunk import chunk_to_dict
+from navida_data.stages.runner import EngineLike, run_stage
+from navida_data.stages.samples import SampleConfig, embed_images, load_inputs, target_fields
+from navida_data.storage import layout
+from navida_data.storage.manifest import load_manifest
+from navida_data.storage.schemas import to_table
+from navida_data.storage.shards import FileRecord, ShardWriter
 
 
 @dataclass(frozen=True)
 class IDSConfig(SampleConfig):
     """chunking: the named chunking to use ("" the default one); variant: plain (the release's),
-    mcq or noised (the paper's ablations, :mod:`navida_data.samples.variants`); sources: make
+    mcq or noised (the paper's ablations, :mod:`navida_data.core.variants`); sources: make
     triplets only from trajectories of these sources (a source matches its full name or its last
     ``/`` part: ``r2r`` matches ``navida/r2r``; empty: all); seed: of the variant's draws.
     Anything but the defaults writes its own samples config (:meth:`config_name`)."""

@@ -18,7 +18,7 @@ from collections.abc import Iterable, Sequence
 from enum import StrEnum
 from typing import NamedTuple
 
-from navida_data.actions import Action, Units
+from navida_data.core.actions import Action, Units
 from navida_data.errors import GrammarError
 
 MAX_UNITS_PER_SUBACTION = 3

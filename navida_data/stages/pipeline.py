@@ -34,15 +34,15 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from navida_data.engine import EngineConfig
+from navida_data.core.grammar import Style
+from navida_data.core.hpac import HPACConfig
 from navida_data.errors import ConfigError
-from navida_data.grammar import Style
-from navida_data.hpac import HPACConfig
-from navida_data.ingest import IngestConfig
-from navida_data.samples.ids import IDSConfig
-from navida_data.samples.vln import VLNConfig
-from navida_data.shards import WriterConfig
 from navida_data.sources.base import Source
+from navida_data.stages.engine import EngineConfig
+from navida_data.stages.ids import IDSConfig
+from navida_data.stages.ingest import IngestConfig
+from navida_data.stages.vln import VLNConfig
+from navida_data.storage.shards import WriterConfig
 
 
 @dataclass(frozen=True)

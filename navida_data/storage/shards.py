@@ -18,9 +18,9 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from navida_data import layout
 from navida_data.errors import DatasetError, SchemaError
-from navida_data.schemas import check_schema, get_schema
+from navida_data.storage import layout
+from navida_data.storage.schemas import check_schema, get_schema
 
 IMAGE_COLUMNS = {"image", "images"}
 

@@ -7,11 +7,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from navida_data.actions import Units
+from navida_data.core.actions import Units
+from navida_data.core.grammar import Style, SubAction, render
 from navida_data.errors import DatasetError
-from navida_data.grammar import Style, SubAction, render
 from navida_data.reader import ShardFrames
-from navida_data.shards import read_shard
+from navida_data.storage.shards import read_shard
 
 
 @dataclass(frozen=True)

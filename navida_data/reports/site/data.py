@@ -20,11 +20,11 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from navida_data import layout
 from navida_data.errors import DatasetError
 from navida_data.reader import ShardFrames
-from navida_data.schemas import check_schema
-from navida_data.shards import shard_files, table_schema_name
+from navida_data.storage import layout
+from navida_data.storage.schemas import check_schema
+from navida_data.storage.shards import shard_files, table_schema_name
 
 # trajectories columns the report needs (no image bytes anywhere but frames)
 TRAJ_COLUMNS = ["episode_id", "source", "split", "scene_id", "trajectory_id", "source_episode_ids",

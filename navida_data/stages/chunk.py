@@ -13,12 +13,12 @@ from functools import partial
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from navida_data import layout
+from navida_data.core.hpac import TASKS, Chunk, HPACConfig, IdsPer, chunk_episode, record_key
 from navida_data.errors import ConfigError
-from navida_data.hpac import TASKS, Chunk, HPACConfig, IdsPer, chunk_episode, record_key
-from navida_data.schemas import to_table
-from navida_data.shards import FileRecord, ShardWriter, read_shard
-from navida_data.stage import EngineLike, run_stage
+from navida_data.stages.runner import EngineLike, run_stage
+from navida_data.storage import layout
+from navida_data.storage.schemas import to_table
+from navida_data.storage.shards import FileRecord, ShardWriter, read_shard
 
 
 class Record(NamedTuple):

@@ -1,0 +1,2 @@
+"""The paper's pure pieces, no I/O: atomic actions, the action grammar, HPAC, NaVIDA's prompts,
+the IDS variants, discretisation of pose tracks and replay against ground truth."""

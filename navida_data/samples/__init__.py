@@ -1,1 +1,0 @@
-"""Training samples: IDS triplets and chunked VLN samples, with NaVIDA's prompts."""

@@ -30,6 +30,7 @@ import pyarrow.parquet as pq
 from navida_data.errors import ConfigError, DatasetError
 from navida_data.storage import layout
 from navida_data.storage.manifest import load_manifest
+from navida_data.storage.model import FileEntry
 from navida_data.storage.schemas import check_schema
 from navida_data.storage.shards import iter_batches, read_table, shard_files, table_schema_name
 
@@ -185,20 +186,21 @@ class Reader:
     def __init__(self, root: Path | str) -> None:
         self.root = Path(root)
         self.manifest = load_manifest(self.root)
-        self.num_shards = int(self.manifest["stages"].get("ingest", {}).get("num_shards", 0))
+        ingest = self.manifest["stages"].get("ingest")
+        self.num_shards = int(ingest.get("num_shards", 0)) if ingest else 0
 
     @property
     def configs(self) -> list[str]:
         """The built samples configs: ``ids``, ``vln``, then named ones (``ids_mcq``, ``vln_n1``, ...)."""
         st = self.manifest["stages"]
-        built = [c for c, e in st.items() if is_samples_config(c) and e.get("complete")]
+        built = [c for c, e in st.items() if is_samples_config(c) and e["complete"]]
         return [c for c in SAMPLE_TASKS if c in built] + sorted(c for c in built if c not in SAMPLE_TASKS)
 
-    def _files(self, config: str) -> list[dict[str, Any]]:
+    def _files(self, config: str) -> list[FileEntry]:
         st = self.manifest["stages"].get(config)
         if not is_samples_config(config):
             raise DatasetError(f"{self.root}: unknown samples config {config!r}; this dataset has {self.configs}")
-        if not st or not st.get("complete"):
+        if not st or not st["complete"]:
             hint = "build-ids" if task_of(config) == "ids" else "build-vln"
             raise DatasetError(f"{self.root}: config {config!r} has not been built; run "
                                f"`navida-data {hint} {self.root}` first (named configs: see its options)")

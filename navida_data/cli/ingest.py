@@ -31,7 +31,8 @@ from navida_data.cli.render import console, kv_table
 from navida_data.sources.base import DEFAULT_MAX_PIXELS, Source
 from navida_data.sources.frames import FrameCheck
 from navida_data.stages.engine import Engine, EngineConfig
-from navida_data.stages.ingest import DEFAULT_SHARD_EPISODES, IngestConfig, IngestResult, run_ingest
+from navida_data.stages.ingest import DEFAULT_SHARD_EPISODES, IngestConfig, IngestResult
+from navida_data.storage.model import StageEntry
 
 app = typer.Typer(help="Turn trajectories into a dataset directory (trajectories + frames).",
                   no_args_is_help=True)
@@ -113,19 +114,13 @@ def command(name: str, epilog: str, images: bool = True) -> Callable[[Callable[.
 def run_and_report(source: Source, out: Path, cfg: IngestConfig, overwrite: bool,
                    engine: Engine | EngineConfig | None = None) -> IngestResult | None:
     """Run the ingest and print its summary tables, also when too many episodes were rejected."""
-    from navida_data.errors import TooManyRejects
-    from navida_data.storage.manifest import load_manifest
+    from navida_data.stages.build import ingest_stage
 
-    try:
-        res = run_ingest(source, out, cfg, overwrite, engine)
-    except TooManyRejects:
-        _print(load_manifest(out)["stages"]["ingest"], out)
-        raise
-    _print(load_manifest(out)["stages"]["ingest"], out, res.resumed_shards)
-    return res
+    return ingest_stage(source, out, cfg, overwrite, engine,
+                        on_stage=lambda _, entry, resumed: print_ingest(entry, out, resumed))
 
 
-def _print(stage: dict, out: Path, resumed: int = 0) -> None:  # type: ignore[type-arg]
+def print_ingest(stage: StageEntry, out: Path, resumed: int = 0) -> None:
     counts = stage["counts"]
     order = ("input_episodes", "ingested", "rejected", "trajectories", "frames", "annotated_with_frames",
              "trajectories_without_frames")

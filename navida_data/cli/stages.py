@@ -12,7 +12,9 @@ from navida_data.cli.render import console, stage_summary
 from navida_data.core.grammar import Style
 from navida_data.core.hpac import IdsPer
 from navida_data.core.variants import IdsVariant
+from navida_data.storage.model import StageEntry
 
+TITLES = {"chunk": "chunk", "ids": "build-ids", "vln": "build-vln"}
 StyleOpt = Annotated[Style, typer.Option("--style", help="Text style of the targets.")]
 
 
@@ -85,24 +87,14 @@ def build(pipeline: Annotated[Path, typer.Argument(help="Pipeline config (TOML).
           engine: Annotated[str | None, typer.Option("--engine", help="local or ray (default: the pipeline's "
                                                      "[engine] kind).")] = None) -> None:
     """Run every stage of a declarative pipeline config."""
-    from dataclasses import replace
+    from navida_data.cli.ingest import print_ingest
+    from navida_data.stages.build import build as run_build
 
-    from navida_data.cli.ingest import run_and_report
-    from navida_data.stages.chunk import run_chunk
-    from navida_data.stages.engine import make_engine
-    from navida_data.stages.ids import run_build_ids
-    from navida_data.stages.pipeline import load_pipeline
-    from navida_data.stages.vln import run_build_vln
-    from navida_data.storage.dataset_dir import writing
+    def show(stage: str, entry: StageEntry, resumed: int) -> None:
+        if stage == "ingest":
+            print_ingest(entry, out, resumed)
+        else:
+            stage_summary(f"{TITLES[stage]} → {out}", {**entry, "resumed_shards": resumed})
 
-    pl = load_pipeline(pipeline)  # the whole file is validated before any work
-    w = make_engine(replace(pl.engine, workers=pl.engine.workers if workers is None else workers,
-                            kind=pl.engine.kind if engine is None else engine))
-    with writing(out, overwrite):  # one writer lock for every stage
-        run_and_report(pl.source, out, pl.ingest, False, w)
-        stage_summary(f"chunk → {out}", run_chunk(out, pl.chunk, w))
-        if pl.ids is not None:
-            stage_summary(f"build-ids → {out}", run_build_ids(out, pl.ids, w))
-        if pl.vln is not None:
-            stage_summary(f"build-vln → {out}", run_build_vln(out, pl.vln, w))
+    run_build(pipeline, out, overwrite, workers, engine, on_stage=show)
     console.print(f"[green]built {out}[/green] from {pipeline}")

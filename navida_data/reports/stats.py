@@ -15,6 +15,7 @@ import numpy as np
 from navida_data.core.actions import Action
 from navida_data.stages.engine import tracked
 from navida_data.storage.manifest import load_manifest, require_stage, shard_ids
+from navida_data.storage.model import Manifest
 from navida_data.storage.shards import read_shard
 
 PROGRESS_BINS = 10
@@ -98,14 +99,14 @@ def _hist(c: Counter[Any]) -> dict[str, int]:
     return {str(k): int(c[k]) for k in sorted(c)}
 
 
-def summarise(s: dict[str, Any], m: dict[str, Any]) -> dict[str, Any]:
+def summarise(s: dict[str, Any], m: Manifest) -> dict[str, Any]:
     """JSON-ready summary with derived figures."""
     out: dict[str, Any] = {
         "episodes": _hist(s["episodes"]), "input_episodes": _hist(s["input_episodes"]),
         "frames": _hist(s["frames"]),
         "action_mix": _hist(s["actions"]),
         "episode_length": {f"{k}-{k + LENGTH_BIN - 1}": int(v) for k, v in sorted(s["length"].items())},
-        "samples": {t: m["stages"].get(t, {}).get("counts", {}).get("samples") for t in ("ids", "vln")},
+        "samples": {t: st["counts"].get("samples") if (st := m["stages"].get(t)) else None for t in ("ids", "vln")},
         "rejected": m["stages"]["ingest"]["counts"]["rejected"],
         "chunking": m["stages"]["chunk"]["config"],
     }

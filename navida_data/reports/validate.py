@@ -28,6 +28,7 @@ from navida_data.stages.engine import tracked
 from navida_data.stages.vln import history_steps
 from navida_data.storage import layout
 from navida_data.storage.manifest import load_manifest, require_stage, shard_ids
+from navida_data.storage.model import Manifest
 from navida_data.storage.schemas import check_schema
 from navida_data.storage.shards import iter_batches, read_table, sha256_file, shard_files, table_schema_name
 
@@ -63,9 +64,9 @@ class Report:
         return {k: c.get(k, 0) for k in sorted(set(self.checked) | set(c))}
 
 
-def _check_files(root: Path, m: dict[str, Any], rep: Report, hashes: bool) -> None:
+def _check_files(root: Path, m: Manifest, rep: Report, hashes: bool) -> None:
     for st in m["stages"].values():
-        for files in st.get("files", {}).values():
+        for files in st["files"].values():
             for f in files:
                 p = root / f["path"]
                 rep.checked["files"] += 1
@@ -110,8 +111,9 @@ def validate(root: Path, hashes: bool = True, replay_tolerance_m: float = REPLAY
     require_stage(m, root, "ingest", "navida-data ingest ...")
     rep = Report()
     _check_files(root, m, rep, hashes)
-    chunk_cfg = m["stages"].get("chunk", {}).get("config")
-    vln_cfg = m["stages"].get("vln", {}).get("config", {})
+    chunk_st, vln_st = m["stages"].get("chunk"), m["stages"].get("vln")
+    chunk_cfg = chunk_st["config"] if chunk_st else None
+    vln_cfg = vln_st["config"] if vln_st else {}
     counts = m["stages"]["ingest"]["counts"]
     rejects_path = root / layout.REJECTS
     n_rejects = len(rejects_path.read_text().splitlines()) if rejects_path.exists() else 0

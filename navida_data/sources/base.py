@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 
 from navida_data.errors import InputError
+from navida_data.storage.model import TrajectoryRow
 
 
 @dataclass(frozen=True)
@@ -40,7 +41,7 @@ class Frame:
 class Episode:
     """One trajectory row (schema ``trajectories``) and its frames in step order."""
 
-    row: dict[str, Any]
+    row: TrajectoryRow
     frames: list[Frame] = field(default_factory=list)
     origin: str = ""
     """The input file the episode came from (named in errors)."""

@@ -18,7 +18,6 @@ input). Without an instruction the episodes have none and yield IDS triplets onl
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -49,6 +48,7 @@ from navida_data.sources.mcap_topics import (
     pose_sample,
     ros_to_habitat,
 )
+from navida_data.storage.model import TrajectoryRow, instruction, trajectory_row
 
 CLOCKS = ("auto", "header", "log")
 CDR_POSE_KINDS = ("odometry", "pose_stamped", "pose_with_covariance")
@@ -105,7 +105,7 @@ class McapEpisode:
 
     file: str
     episode_id: str
-    row: dict[str, Any]
+    row: TrajectoryRow
     files: tuple[str, ...]
     frame_locs: tuple[Loc, ...]
     image_kind: str | None
@@ -393,15 +393,14 @@ class McapSource(PlannedSource):
                     "ended_by": seg.ended_by, "path_length_m": round(ep.path_length_m, 6),
                     "max_deviation_m": round(rep.max_deviation_m, 6), "frame_timestamps_ns": frame_t or None,
                     "agent_poses": [[round(a, 6) for a in ag] for ag in rep.agent]}
-            row = {"episode_id": eid, "source": self.name, "split": cfg.split, "scene_id": stem,
-                   "trajectory_id": eid, "source_episode_ids": [eid],
-                   "instructions": [{"text": text, "language": "en", "instruction_id": eid}] if text else [],
-                   "actions": rep.actions,
-                   "poses": [{"x": float(hab[j, 0]), "y": float(hab[j, 1]), "z": float(hab[j, 2]),
-                              "yaw": float(hab[j, 3])} for j in anchors],
-                   "timestamps_ns": [int(pt[j]) for j in anchors],
-                   "forward_m": units.forward_m, "turn_deg": units.turn_deg, "num_frames": len(locs),
-                   "info": json.dumps(info)}
+            row = trajectory_row(
+                episode_id=eid, source=self.name, split=cfg.split, scene_id=stem, trajectory_id=eid,
+                source_episode_ids=[eid], instructions=[instruction(text, eid)] if text else [],
+                actions=rep.actions,
+                poses=[{"x": float(hab[j, 0]), "y": float(hab[j, 1]), "z": float(hab[j, 2]), "yaw": float(hab[j, 3])}
+                       for j in anchors],
+                timestamps_ns=[int(pt[j]) for j in anchors], num_frames=len(locs),
+                forward_m=units.forward_m, turn_deg=units.turn_deg, info=info)
             plan.episodes += 1
             yield eid, eid, None, McapEpisode(file, eid, row, tuple(str(f) for f in files), locs,
                                               image.kind if image else None, ch, sch)
@@ -412,7 +411,7 @@ class McapSource(PlannedSource):
         from navida_data.sources.base import Episode
 
         if not ep.frame_locs:
-            return Loaded(Episode(dict(ep.row), [], origin=ep.file), [], 1)
+            return Loaded(Episode(ep.row.copy(), [], origin=ep.file), [], 1)
         assert ep.channel is not None and ep.image_kind is not None
         try:
             data = read_messages([Path(f) for f in ep.files], list(dict.fromkeys(ep.frame_locs)))
@@ -433,4 +432,4 @@ class McapSource(PlannedSource):
         except (InputError, Unsupported) as e:
             err = e if isinstance(e, InputError) else InputError(ep.file, str(e), ep.episode_id, kind="bad_image")
             return Loaded(None, [err], 1)
-        return Loaded(Episode(dict(ep.row), frames, origin=ep.file), [], 1)
+        return Loaded(Episode(ep.row.copy(), frames, origin=ep.file), [], 1)

@@ -19,6 +19,7 @@ from navida_data.errors import ConfigError, InputError
 from navida_data.sources.base import Episode, Group, Loaded, PlannedSource, fingerprint_file
 from navida_data.sources.frames import FrameCheck, fit_frames, list_numbered, read_frames, safe_dir
 from navida_data.sources.records import check_actions, check_id, check_text, freeze, iter_jsonl, require
+from navida_data.storage.model import instruction, trajectory_row
 
 FRAME_RE = re.compile(r"frame_(\d+)\.jpe?g")
 
@@ -103,18 +104,16 @@ class NavidaSource(PlannedSource):
         instructions = []
         for ln in lines:
             try:
-                instructions.append({"text": check_text(ln.instruction, ln.file, ln.episode_id, ln.line),
-                                     "language": "en", "instruction_id": ln.episode_id,
-                                     "source_episode_id": ln.episode_id, "instruction_index": 0})
+                instructions.append(instruction(check_text(ln.instruction, ln.file, ln.episode_id, ln.line),
+                                                ln.episode_id, ln.episode_id, 0))
             except InputError as e:
                 rejects.append(e)
         if not instructions:
             return Loaded(None, rejects, len(lines))
         units = Units()
-        row = {"episode_id": task.row_id, "source": f"navida/{self.cfg.dataset_name}", "split": "train",
-               "scene_id": "", "trajectory_id": task.trajectory,
-               "source_episode_ids": [i["instruction_id"] for i in instructions], "instructions": instructions,
-               "actions": actions,
-               "poses": None, "timestamps_ns": None, "forward_m": units.forward_m, "turn_deg": units.turn_deg,
-               "num_frames": len(frames), "info": None}
+        row = trajectory_row(episode_id=task.row_id, source=f"navida/{self.cfg.dataset_name}", split="train",
+                             trajectory_id=task.trajectory,
+                             source_episode_ids=[i["instruction_id"] for i in instructions],
+                             instructions=instructions, actions=actions, num_frames=len(frames),
+                             forward_m=units.forward_m, turn_deg=units.turn_deg)
         return Loaded(Episode(row, frames, origin=first.file), rejects, len(lines))

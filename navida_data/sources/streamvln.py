@@ -20,6 +20,7 @@ from navida_data.errors import ConfigError, InputError
 from navida_data.sources.base import Episode, Group, Loaded, PlannedSource, fingerprint_file
 from navida_data.sources.frames import FrameCheck, fit_frames, list_numbered, read_frames, safe_dir
 from navida_data.sources.records import check_actions, check_id, check_text, freeze, load_json, require, shorten
+from navida_data.storage.model import Instruction, instruction, trajectory_row
 
 FRAME_RE = re.compile(r"(\d+)\.(?:jpe?g|png)")
 
@@ -138,7 +139,7 @@ class StreamVLNSource(PlannedSource):
         except InputError as e:
             return Loaded(None, [InputError(e.file, e.reason, en.episode_id, None, e.kind) for en in entries],
                           len(entries))
-        instructions: list[dict[str, Any]] = []
+        instructions: list[Instruction] = []
         kept: list[str] = []
         rejects: list[InputError] = []
         for en in entries:
@@ -148,9 +149,8 @@ class StreamVLNSource(PlannedSource):
             try:
                 if not isinstance(texts, list) or not texts:
                     raise InputError(file, "no instructions", en.episode_id, kind="empty_instruction")
-                mine = [{"text": check_text(t, file, en.episode_id, what=f"instruction {j}"), "language": "en",
-                         "instruction_id": f"{en.episode_id}-{j}", "source_episode_id": en.episode_id,
-                         "instruction_index": j} for j, t in enumerate(texts)]
+                mine = [instruction(check_text(t, file, en.episode_id, what=f"instruction {j}"),
+                                    f"{en.episode_id}-{j}", en.episode_id, j) for j, t in enumerate(texts)]
             except InputError as e:
                 rejects.append(e)
                 continue
@@ -159,9 +159,8 @@ class StreamVLNSource(PlannedSource):
         if not instructions:
             return Loaded(None, rejects, len(entries))
         units = Units()
-        row = {"episode_id": task.row_id if len(entries) > 1 or "#" in task.row_id else eid,
-               "source": self.name, "split": "train", "scene_id": "", "trajectory_id": task.trajectory,
-               "source_episode_ids": kept,
-               "instructions": instructions, "actions": actions, "poses": None, "timestamps_ns": None,
-               "forward_m": units.forward_m, "turn_deg": units.turn_deg, "num_frames": len(frames), "info": None}
+        row = trajectory_row(episode_id=task.row_id if len(entries) > 1 or "#" in task.row_id else eid,
+                             source=self.name, split="train", trajectory_id=task.trajectory, source_episode_ids=kept,
+                             instructions=instructions, actions=actions, num_frames=len(frames),
+                             forward_m=units.forward_m, turn_deg=units.turn_deg)
         return Loaded(Episode(row, frames, origin=file), rejects, len(entries))

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from collections.abc import Iterator
@@ -16,6 +15,7 @@ from navida_data.core.actions import Pose, Units
 from navida_data.core.hpac import stable_seed
 from navida_data.errors import ConfigError, InputError
 from navida_data.sources.base import Episode, Frame, TaskSize
+from navida_data.storage.model import instruction, pose_row, trajectory_row
 from navida_data.world import render as render_mod
 from navida_data.world.floorplan import CELL_M, FloorPlan, generate_floorplan
 from navida_data.world.instructions import describe
@@ -138,17 +138,11 @@ class SyntheticSource:
         texts = [describe(plan, actions, poses, units.turn_deg, _rng(cfg.seed, "instruction", i, j))
                  for j in range(cfg.instructions_per_episode)]
         split = self.split_of(i)
-        row = {
-            "episode_id": eid, "source": self.name, "split": split,
-            "scene_id": f"synth-s{cfg.seed}-scene{scene:04d}", "trajectory_id": eid, "source_episode_ids": [eid],
-            "instructions": [{"text": t, "language": "en", "instruction_id": f"{eid}-{j}",
-                              "source_episode_id": eid, "instruction_index": j}
-                             for j, t in enumerate(texts)],
-            "actions": actions,
-            "poses": [{"x": p.x, "y": p.y, "z": p.z, "yaw": p.yaw} for p in poses],
-            "timestamps_ns": None, "forward_m": units.forward_m, "turn_deg": units.turn_deg,
-            "num_frames": len(frames),
-            "info": json.dumps({"goal": [goal[0], 0.0, goal[1]],
-                                "geodesic_distance": float(to_goal[int(sr), int(sc)] * CELL_M)}),
-        }
+        row = trajectory_row(
+            episode_id=eid, source=self.name, split=split, scene_id=f"synth-s{cfg.seed}-scene{scene:04d}",
+            trajectory_id=eid, source_episode_ids=[eid],
+            instructions=[instruction(t, f"{eid}-{j}", eid, j) for j, t in enumerate(texts)],
+            actions=actions, poses=[pose_row(p) for p in poses], num_frames=len(frames),
+            forward_m=units.forward_m, turn_deg=units.turn_deg,
+            info={"goal": [goal[0], 0.0, goal[1]], "geodesic_distance": float(to_goal[int(sr), int(sc)] * CELL_M)})
         return Episode(row, frames)

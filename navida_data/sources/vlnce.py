@@ -14,7 +14,6 @@ taken at that frame and must agree with the gt actions.
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from collections.abc import Iterator
@@ -27,6 +26,7 @@ from navida_data.errors import ConfigError, InputError
 from navida_data.sources.base import Episode, Frame, Group, Loaded, PlannedSource, fingerprint_file
 from navida_data.sources.frames import FrameCheck, fit_frames, list_numbered, read_frames, safe_dir
 from navida_data.sources.records import check_actions, check_id, check_text, check_vector, freeze, load_json, shorten
+from navida_data.storage.model import instruction, pose_row, trajectory_row
 
 NAVIDA_FRAME = re.compile(r"frame_(\d+)\.jpe?g")
 JANUS_FRAME = re.compile(r"step_(\d+)_(move_forward|turn_left|turn_right|stop)\.png")
@@ -275,19 +275,17 @@ class VLNCESource(PlannedSource):
             if not good:
                 return Loaded(None, rejects, len(eps))
             first = good[0]
-        instructions = [{"text": check_text(ep.text, ep.file, ep.episode_id), "language": ep.language,
-                         "instruction_id": ep.episode_id, "source_episode_id": ep.episode_id, "instruction_index": 0}
-                        for ep in good]
+        instructions = [instruction(check_text(ep.text, ep.file, ep.episode_id), ep.episode_id, ep.episode_id, 0,
+                                    language=ep.language) for ep in good]
         x, y, z = (float(v) for v in first.start_position)
         start = Pose(x, y, z, yaw_from_quaternion(*(float(v) for v in first.start_rotation)))
         poses = rollout(start, actions, units)
         assert first.gt is not None
         info = {"gt_locations": first.gt["locations"], "geodesic_distance": first.geodesic_distance,
                 "goal": first.goal, "episode_ids": [ep.episode_id for ep in eps]}
-        row = {"episode_id": task.row_id, "source": self.name, "split": self.cfg.split, "scene_id": first.scene_id,
-               "trajectory_id": first.trajectory_id, "source_episode_ids": [i["instruction_id"] for i in instructions],
-               "instructions": instructions, "actions": actions,
-               "poses": [{"x": p.x, "y": p.y, "z": p.z, "yaw": p.yaw} for p in poses], "timestamps_ns": None,
-               "forward_m": units.forward_m, "turn_deg": units.turn_deg, "num_frames": len(frames),
-               "info": json.dumps(info)}
+        row = trajectory_row(episode_id=task.row_id, source=self.name, split=self.cfg.split,
+                             scene_id=first.scene_id, trajectory_id=first.trajectory_id,
+                             source_episode_ids=[i["instruction_id"] for i in instructions],
+                             instructions=instructions, actions=actions, poses=[pose_row(p) for p in poses],
+                             num_frames=len(frames), forward_m=units.forward_m, turn_deg=units.turn_deg, info=info)
         return Loaded(Episode(row, frames, origin=first.file), rejects, len(eps))

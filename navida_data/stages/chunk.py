@@ -17,6 +17,7 @@ from navida_data.core.hpac import TASKS, Chunk, HPACConfig, IdsPer, chunk_episod
 from navida_data.errors import ConfigError
 from navida_data.stages.runner import EngineLike, run_stage
 from navida_data.storage import layout
+from navida_data.storage.model import StageResult
 from navida_data.storage.schemas import to_table
 from navida_data.storage.shards import FileRecord, ShardWriter, read_shard
 
@@ -84,7 +85,7 @@ def chunk_shard(root: Path, shard: int, cfg: HPACConfig,
 
 
 def run_chunk(root: Path, cfg: HPACConfig, engine: EngineLike = None,
-        *, workers: int | None = None, name: str = "") -> dict[str, Any]:
+        *, workers: int | None = None, name: str = "") -> StageResult:
     """``workers`` is a shorthand for a local engine with that many processes. ``name`` makes a
     named chunking (stage ``chunk_<name>``, table ``chunks_<name>``) beside the default one, for
     samples configs built with ``chunking=name``."""

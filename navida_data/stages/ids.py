@@ -25,6 +25,7 @@ from navida_data.stages.runner import EngineLike, run_stage
 from navida_data.stages.samples import SampleConfig, embed_images, load_inputs, target_fields
 from navida_data.storage import layout
 from navida_data.storage.manifest import load_manifest
+from navida_data.storage.model import StageResult
 from navida_data.storage.schemas import to_table
 from navida_data.storage.shards import FileRecord, ShardWriter
 
@@ -156,7 +157,7 @@ def ids_shard(root: Path, shard: int, cfg: IDSConfig) -> tuple[dict[str, list[Fi
 
 
 def run_build_ids(root: Path, cfg: IDSConfig, engine: EngineLike = None,
-        *, workers: int | None = None) -> dict[str, Any]:
+        *, workers: int | None = None) -> StageResult:
     """``workers`` is a shorthand for a local engine with that many processes. Writes the samples
     config :meth:`IDSConfig.config_name` (``ids`` by default)."""
     return run_stage(root, cfg.config_name(), cfg, ids_shard, engine if workers is None else workers, "build-ids",

@@ -28,6 +28,7 @@ from navida_data.stages.engine import Engine, EngineConfig, default_workers, mak
 from navida_data.storage import layout
 from navida_data.storage.dataset_dir import writing
 from navida_data.storage.manifest import load_manifest, save_manifest
+from navida_data.storage.model import IngestShardRecord, Manifest, RejectRecord, StageEntry, TrajectoryRow
 from navida_data.storage.schemas import to_table
 from navida_data.storage.shards import (
     ShardWriter,
@@ -82,7 +83,7 @@ class IngestResult:
     rejected: int
     num_shards: int
     frames: int
-    rejects: list[dict[str, Any]]
+    rejects: list[RejectRecord]
     reason_counts: dict[str, int]
     resumed_shards: int = 0
     trajectories_without_frames: int = 0
@@ -190,7 +191,7 @@ def _frame_columns(ep: Episode) -> dict[str, list[Any]]:
             "format": [f.format for f in fs], "width": [f.width for f in fs], "height": [f.height for f in fs]}
 
 
-def _ingest_shard(job: _ShardJob) -> dict[str, Any]:
+def _ingest_shard(job: _ShardJob) -> IngestShardRecord:
     """Load the shard's episodes one at a time, stream their frames to the shard's frames file,
     write its trajectories file, then its progress record."""
     single_threaded_cv2()
@@ -199,8 +200,8 @@ def _ingest_shard(job: _ShardJob) -> dict[str, Any]:
         remove_shard_files(root, t, job.shard)
     frames = ShardWriter(root, "frames", job.shard, WriterConfig(
         max_rows=2**62, max_bytes=2**62, row_group_bytes=job.row_group_bytes))
-    rows: list[dict[str, Any]] = []
-    rejects: list[dict[str, Any]] = []
+    rows: list[TrajectoryRow] = []
+    rejects: list[RejectRecord] = []
     loaded: list[str] = []
     seen = set(job.exclude)
     entries = input_entries = frame_rows = 0
@@ -229,7 +230,7 @@ def _ingest_shard(job: _ShardJob) -> dict[str, Any]:
                     frames.write(to_table(_frame_columns(ep), "frames"))
                     frame_rows += len(ep.frames)
                 entries += kept
-            rejects.extend({"input_index": n_input, **e.to_record()} for e in errors)
+            rejects.extend(_reject_record(n_input, e) for e in errors)
             input_entries += res.entries
         frame_files = frames.close()
     except BaseException:
@@ -237,7 +238,8 @@ def _ingest_shard(job: _ShardJob) -> dict[str, Any]:
         raise
     with ShardWriter(root, "trajectories", job.shard, WriterConfig(max_rows=2**62, max_bytes=2**62)) as w:
         w.write(to_table(rows, "trajectories"))
-    record = {"key": job.key, "shard": job.shard, "input_start": job.start, "input_end": job.start + len(job.tasks),
+    record: IngestShardRecord = {
+              "key": job.key, "shard": job.shard, "input_start": job.start, "input_end": job.start + len(job.tasks),
               "episodes": [r["episode_id"] for r in rows], "loaded": loaded, "exclude": list(job.exclude),
               "frames_rows": frame_rows, "entries": entries, "input_entries": input_entries, "rejects": rejects,
               "frameless": sum(1 for r in rows if r["num_frames"] == 0),
@@ -247,16 +249,21 @@ def _ingest_shard(job: _ShardJob) -> dict[str, Any]:
     return record
 
 
-def _valid_record(root: Path, rec: dict[str, Any], key: str) -> bool:
+def _reject_record(input_index: int, e: InputError) -> RejectRecord:
+    return {"input_index": input_index, "episode_id": e.episode, "file": e.file, "line": e.line, "kind": e.kind,
+            "reason": e.reason}
+
+
+def _valid_record(root: Path, rec: IngestShardRecord, key: str) -> bool:
     if rec.get("key") != key:
         return False
     return all(file_matches(root, f) for files in rec["files"].values() for f in files)
 
 
-def _kept_record(root: Path, key: str, shard: int, span: range) -> dict[str, Any] | None:
+def _kept_record(root: Path, key: str, shard: int, span: range) -> IngestShardRecord | None:
     p = layout.progress_path(root, "ingest", shard)
     try:
-        rec: dict[str, Any] = json.loads(p.read_text())
+        rec: IngestShardRecord = json.loads(p.read_text())
     except (OSError, json.JSONDecodeError):
         return None
     if not _valid_record(root, rec, key) or (rec.get("input_start"), rec.get("input_end")) != (span.start, span.stop):
@@ -264,7 +271,7 @@ def _kept_record(root: Path, key: str, shard: int, span: range) -> dict[str, Any
     return rec
 
 
-def _check_same_input(root: Path, m: dict[str, Any], identity: dict[str, Any], key: str) -> None:
+def _check_same_input(root: Path, m: Manifest, identity: dict[str, Any], key: str) -> None:
     """Refuse a dataset, finished or partial, made from another input, frame files or config."""
     plan_path = root / layout.PROGRESS_DIR / "ingest" / PLAN_FILE
     old = m["stages"].get("ingest")
@@ -319,7 +326,7 @@ def _ingest_locked(source: Source, root: Path, cfg: IngestConfig,
         return _ShardJob(root, k, span.start, tuple(tasks[span.start:span.stop]), source, key, cfg.strict,
                          cfg.writer.row_group_bytes, exclude)
 
-    records: dict[int, dict[str, Any]] = {}
+    records: dict[int, IngestShardRecord] = {}
     for k, span in enumerate(plan):
         rec = _kept_record(root, key, k, span)
         if rec is not None:
@@ -340,7 +347,7 @@ def _ingest_locked(source: Source, root: Path, cfg: IngestConfig,
     return _finish(root, source, cfg, key, [records[k] for k in range(len(plan))], m, resumed=resumed)
 
 
-def _run(engine: Engine, jobs: list[_ShardJob], records: dict[int, dict[str, Any]], desc: str) -> None:
+def _run(engine: Engine, jobs: list[_ShardJob], records: dict[int, IngestShardRecord], desc: str) -> None:
     if not jobs:
         return
     with closing(tracked(engine.map(_ingest_shard, jobs), desc, len(jobs))) as results:
@@ -348,8 +355,8 @@ def _run(engine: Engine, jobs: list[_ShardJob], records: dict[int, dict[str, Any
             records[rec["shard"]] = rec
 
 
-def _finish(root: Path, source: Source, cfg: IngestConfig, key: str, records: list[dict[str, Any]],
-            m: dict[str, Any], resumed: int) -> IngestResult:
+def _finish(root: Path, source: Source, cfg: IngestConfig, key: str, records: list[IngestShardRecord],
+            m: Manifest, resumed: int) -> IngestResult:
     rejects = [r for rec in records for r in rec["rejects"]]
     write_bytes_atomic(root / layout.REJECTS, "".join(json.dumps(r, sort_keys=True) + "\n" for r in rejects).encode())
     ingested = sum(r["entries"] for r in records)
@@ -369,11 +376,8 @@ def _finish(root: Path, source: Source, cfg: IngestConfig, key: str, records: li
     # stages built on this very ingest (same key) stay; anything else downstream is stale
     kept = {s: st for s, st in m["stages"].items()
             if s != "ingest" and st.get("upstream", {}).get("ingest") == key}
-    m["stages"] = {**kept, "ingest": {
+    entry: StageEntry = {
         "complete": not exceeded, "key": key, "source": source.config(), "inputs": input_fingerprints(source),
-        **({"incomplete_reason": f"{len(counted)} of {n_input} input episodes were rejected, more than "
-            f"--max-reject-fraction {cfg.max_reject_fraction:g} allows; reasons in {layout.REJECTS}"}
-           if exceeded else {}),
         "config": {"max_episodes": cfg.max_episodes, "writer": asdict(cfg.writer),
                    "max_reject_fraction": cfg.max_reject_fraction, "strict": cfg.strict},
         "num_shards": len(records),
@@ -383,7 +387,12 @@ def _finish(root: Path, source: Source, cfg: IngestConfig, key: str, records: li
                    "frames": result.frames, "trajectories_without_frames": result.trajectories_without_frames,
                    "rejects_by_kind": dict(sorted(reasons.items()))},
         "files": {t: [f for rec in records for f in rec["files"][t]] for t in layout.STAGE_TABLES["ingest"]},
-    }}
+    }
+    if exceeded:
+        entry["incomplete_reason"] = (f"{len(counted)} of {n_input} input episodes were rejected, more than "
+                                      f"--max-reject-fraction {cfg.max_reject_fraction:g} allows; reasons in "
+                                      f"{layout.REJECTS}")
+    m["stages"] = {**kept, "ingest": entry}
     for stage in layout.DOWNSTREAM["ingest"]:
         if stage in kept:
             continue

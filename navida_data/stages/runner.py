@@ -12,7 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import shutil
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from contextlib import closing
 from dataclasses import asdict, dataclass, is_dataclass
 from pathlib import Path
@@ -22,6 +22,7 @@ from navida_data.stages.engine import Engine, EngineConfig, make_engine, tracked
 from navida_data.storage import layout
 from navida_data.storage.dataset_dir import dataset_lock
 from navida_data.storage.manifest import load_manifest, require_stage, save_manifest, shard_ids
+from navida_data.storage.model import ProgressRecord, StageEntry, StageResult
 from navida_data.storage.shards import FileRecord, file_matches, remove_shard_files, remove_stale_tmp, write_json_atomic
 
 ShardFn = Callable[[Path, int, Any], tuple[dict[str, list[FileRecord]], dict[str, int]]]
@@ -46,22 +47,22 @@ class _Job:
     fn: ShardFn
 
 
-def _run_job(job: _Job) -> dict[str, Any]:
+def _run_job(job: _Job) -> ProgressRecord:
     for t in layout.stage_tables(job.stage):  # parts an interrupted run left behind
         remove_shard_files(job.root, t, job.shard)
     files, counts = job.fn(job.root, job.shard, job.params)
-    rec = {"key": job.key, "shard": job.shard, "counts": counts,
+    rec: ProgressRecord = {"key": job.key, "shard": job.shard, "counts": counts,
            "files": {t: [f.to_dict() for f in fs] for t, fs in files.items()}}
     write_json_atomic(layout.progress_path(job.root, job.stage, job.shard), rec)
     return rec
 
 
-def _load_record(root: Path, stage: str, shard: int, key: str) -> dict[str, Any] | None:
+def _load_record(root: Path, stage: str, shard: int, key: str) -> ProgressRecord | None:
     p = layout.progress_path(root, stage, shard)
     if not p.exists():
         return None
     try:
-        rec: dict[str, Any] = json.loads(p.read_text())
+        rec: ProgressRecord = json.loads(p.read_text())
     except json.JSONDecodeError:
         return None
     if rec.get("key") != key:
@@ -71,7 +72,7 @@ def _load_record(root: Path, stage: str, shard: int, key: str) -> dict[str, Any]
     return rec
 
 
-def clear_stage(root: Path, stage: str, stages: dict[str, Any] | None = None) -> None:
+def clear_stage(root: Path, stage: str, stages: Mapping[str, StageEntry] | None = None) -> None:
     """Remove a stage's outputs and progress, and those of every stage downstream of it (named
     stages of the manifest's ``stages`` included)."""
     for s in (stage, *layout.downstream(stage, stages or {})):
@@ -85,7 +86,7 @@ EngineLike = Engine | EngineConfig | int | None
 
 
 def run_stage(root: Path, stage: str, params: Any, fn: ShardFn, engine: EngineLike = None,
-              desc: str | None = None, upstream: tuple[str, ...] | None = None) -> dict[str, Any]:
+              desc: str | None = None, upstream: tuple[str, ...] | None = None) -> StageResult:
     """Run ``fn`` over every shard of the dataset at ``root``; returns the stage's manifest entry.
     ``upstream`` names the stages a named stage (``chunk_n1``, ``ids_mcq``) depends on.
     The whole stage holds the dataset's writer lock (see :mod:`navida_data.storage.dataset_dir`)."""
@@ -95,7 +96,7 @@ def run_stage(root: Path, stage: str, params: Any, fn: ShardFn, engine: EngineLi
 
 
 def _run_locked(root: Path, stage: str, params: Any, fn: ShardFn, engine: EngineLike,
-                desc: str | None, needs: tuple[str, ...]) -> dict[str, Any]:
+                desc: str | None, needs: tuple[str, ...]) -> StageResult:
     m = load_manifest(root)
     upstream = {u: require_stage(m, root, u, HINTS.get(u, hint_of(u)))["key"] for u in needs}
     config = asdict(params) if is_dataclass(params) and not isinstance(params, type) else dict(params)
@@ -110,7 +111,7 @@ def _run_locked(root: Path, stage: str, params: Any, fn: ShardFn, engine: Engine
         save_manifest(root, m)
     remove_stale_tmp(root, layout.stage_tables(stage))
     shards = shard_ids(m)
-    records: dict[int, dict[str, Any]] = {}
+    records: dict[int, ProgressRecord] = {}
     todo = []
     for k in shards:
         rec = _load_record(root, stage, k, key)
@@ -127,9 +128,9 @@ def _run_locked(root: Path, stage: str, params: Any, fn: ShardFn, engine: Engine
         for c, v in rec["counts"].items():
             counts[c] = counts.get(c, 0) + v
     tables = layout.stage_tables(stage)
-    entry = {"complete": True, "key": key, "config": config, "upstream": upstream, "counts": counts,
-             "files": {t: [f for rec in ordered for f in rec["files"].get(t, [])] for t in tables}}
+    entry: StageEntry = {"complete": True, "key": key, "config": config, "upstream": upstream, "counts": counts,
+                         "files": {t: [f for rec in ordered for f in rec["files"].get(t, [])] for t in tables}}
     m = load_manifest(root)
     m["stages"][stage] = entry
     save_manifest(root, m)
-    return {**entry, "resumed_shards": len(shards) - len(todo)}
+    return StageResult(**entry, resumed_shards=len(shards) - len(todo))

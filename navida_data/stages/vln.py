@@ -19,6 +19,7 @@ from navida_data.stages.chunk import row_records
 from navida_data.stages.runner import EngineLike, run_stage
 from navida_data.stages.samples import SampleConfig, embed_images, load_inputs, target_fields
 from navida_data.storage import layout
+from navida_data.storage.model import StageResult
 from navida_data.storage.schemas import to_table
 from navida_data.storage.shards import FileRecord, ShardWriter
 
@@ -97,7 +98,7 @@ def vln_shard(root: Path, shard: int, cfg: VLNConfig) -> tuple[dict[str, list[Fi
 
 
 def run_build_vln(root: Path, cfg: VLNConfig, engine: EngineLike = None,
-        *, workers: int | None = None) -> dict[str, Any]:
+        *, workers: int | None = None) -> StageResult:
     """``workers`` is a shorthand for a local engine with that many processes."""
     return run_stage(root, cfg.config_name(), cfg, vln_shard, engine if workers is None else workers, "build-vln",
                      upstream=("ingest", layout.chunk_stage(cfg.chunking)))

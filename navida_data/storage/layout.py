@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from collections.abc import Mapping
 from pathlib import Path
 
 MANIFEST = "manifest.json"
@@ -40,7 +41,7 @@ def stage_tables(stage: str) -> tuple[str, ...]:
     return (stage,)
 
 
-def downstream(stage: str, stages: dict[str, dict[str, object]]) -> tuple[str, ...]:
+def downstream(stage: str, stages: Mapping[str, Mapping[str, object]]) -> tuple[str, ...]:
     """The stages that depend on ``stage``: the fixed ones and every stage of the manifest's
     ``stages`` whose recorded upstream includes it, transitively."""
     out = list(DOWNSTREAM.get(stage, ()))
@@ -48,7 +49,7 @@ def downstream(stage: str, stages: dict[str, dict[str, object]]) -> tuple[str, .
     while todo:
         s = todo.pop()
         for name, entry in stages.items():
-            up = entry.get("upstream") if isinstance(entry, dict) else None
+            up = entry.get("upstream")
             if isinstance(up, dict) and s in up and name != stage and name not in out:
                 out.append(name)
                 todo.append(name)

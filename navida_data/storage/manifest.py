@@ -15,11 +15,12 @@ from typing import Any
 from navida_data import FORMAT_VERSION, __version__
 from navida_data.errors import DatasetError
 from navida_data.storage import layout
+from navida_data.storage.model import FileEntry, Manifest, StageEntry
 from navida_data.storage.schemas import SCHEMA_VERSION
 from navida_data.storage.shards import write_bytes_atomic, write_json_atomic
 
 
-def load_manifest(root: Path, required: bool = True) -> dict[str, Any]:
+def load_manifest(root: Path, required: bool = True) -> Manifest:
     path = root / layout.MANIFEST
     if not path.exists():
         if required:
@@ -27,7 +28,7 @@ def load_manifest(root: Path, required: bool = True) -> dict[str, Any]:
                                f"Create one with `navida-data ingest ... --out {root}`")
         return new_manifest()
     try:
-        m = json.loads(path.read_text())
+        m: Manifest = json.loads(path.read_text())
     except json.JSONDecodeError as e:
         raise DatasetError(f"{path}: invalid JSON: {e}") from e
     if m.get("format_version") != FORMAT_VERSION:
@@ -37,12 +38,12 @@ def load_manifest(root: Path, required: bool = True) -> dict[str, Any]:
     return m
 
 
-def new_manifest() -> dict[str, Any]:
+def new_manifest() -> Manifest:
     return {"format_version": FORMAT_VERSION, "schema_version": SCHEMA_VERSION,
             "package": "navida-data", "package_version": __version__, "stages": {}}
 
 
-def require_stage(m: dict[str, Any], root: Path, stage: str, hint: str) -> dict[str, Any]:
+def require_stage(m: Manifest, root: Path, stage: str, hint: str) -> StageEntry:
     st = m.get("stages", {}).get(stage)
     if not st:
         raise DatasetError(f"{root}: stage {stage!r} has not been run; run `{hint}` first")
@@ -51,15 +52,27 @@ def require_stage(m: dict[str, Any], root: Path, stage: str, hint: str) -> dict[
         more = " with a higher --max-reject-fraction to accept the rejects" if stage == "ingest" and why else ""
         raise DatasetError(f"{root}: stage {stage!r} is incomplete ({why or 'it was interrupted'}); run `{hint}` "
                            f"again{more}")
-    return dict(st)
+    return st
 
 
-def save_manifest(root: Path, m: dict[str, Any]) -> None:
+def stage_files(m: Manifest, stage: str, table: str) -> list[FileEntry]:
+    """The files of ``table`` that ``stage`` wrote (none when the stage has not run)."""
+    st = m["stages"].get(stage)
+    return list(st["files"].get(table, [])) if st else []
+
+
+def source_kind(m: Manifest) -> str:
+    """The ingested source's kind (``navida/r2r`` gives ``navida``); ``synthetic`` before any ingest."""
+    st = m["stages"].get("ingest")
+    return str((st.get("source", {}) if st else {}).get("source", "synthetic")).split("/")[0]
+
+
+def save_manifest(root: Path, m: Manifest) -> None:
     write_json_atomic(root / layout.MANIFEST, m)
     write_card(root, m)
 
 
-def shard_ids(m: dict[str, Any]) -> list[int]:
+def shard_ids(m: Manifest) -> list[int]:
     """The dataset's shard indices (fixed by ingest)."""
     return list(range(int(m["stages"]["ingest"]["num_shards"])))
 
@@ -68,15 +81,16 @@ CARD_CONFIGS = (("ids", "ids"), ("vln", "vln"), ("trajectories", "ingest"), ("fr
                 ("chunks", "chunk"))
 
 
-def _schema_name(m: dict[str, Any], table: str) -> str:
-    embed = m["stages"].get(table, {}).get("config", {}).get("embed_images", False)
+def _schema_name(m: Manifest, table: str) -> str:
+    st = m["stages"].get(table)
+    embed = bool(st["config"].get("embed_images", False)) if st else False
     if table.startswith("chunks"):
         return "chunks"
     base = table.split("_", 1)[0]
     return f"{base}_embedded" if base in ("ids", "vln") and embed else base
 
 
-def _card_configs(m: dict[str, Any]) -> list[tuple[str, str]]:
+def _card_configs(m: Manifest) -> list[tuple[str, str]]:
     """(table, stage) of every config of the card: the fixed ones, then the named chunkings and
     samples configs (``chunks_n1``, ``ids_mcq``, ``vln_n1``) in name order."""
     named = sorted((layout.stage_tables(s)[0], s) for s in m.get("stages", {})
@@ -128,7 +142,7 @@ def _split_order(splits: set[str]) -> list[str]:
     return sorted(splits, key=lambda s: (s != "train", s))
 
 
-def card_data(m: dict[str, Any], shard_split: dict[int, str]) -> Any:
+def card_data(m: Manifest, shard_split: dict[int, str]) -> Any:
     """The card's metadata as :class:`huggingface_hub.DatasetCardData`: one ``datasets`` config per
     table whose ``data_files`` map each real split (``shard_split``: the split of each shard) to its
     own files, features from the versioned Arrow schemas via :class:`datasets.Features`, license,
@@ -148,10 +162,10 @@ def card_data(m: dict[str, Any], shard_split: dict[int, str]) -> Any:
     infos: dict[str, Any] = {}
     samples = 0
     for table, stage in _card_configs(m):
-        st = stages.get(stage, {})
-        if not st.get("complete"):
+        st = stages.get(stage)
+        if not st or not st["complete"]:
             continue
-        by_split: dict[str, list[dict[str, Any]]] = {}
+        by_split: dict[str, list[FileEntry]] = {}
         for f in st["files"][table]:
             split = shard_split.get(layout.shard_of(Path(f["path"])), "train")
             by_split.setdefault(split, []).append(f)
@@ -168,7 +182,7 @@ def card_data(m: dict[str, Any], shard_split: dict[int, str]) -> Any:
             splits=datasets.SplitDict(split_infos), download_size=size, dataset_size=size, config_name=table)
         if table in ("ids", "vln"):
             samples += sum(i.num_examples for i in split_infos.values())
-    kind = str(stages.get("ingest", {}).get("source", {}).get("source", "synthetic")).split("/")[0]
+    kind = source_kind(m)
     license_id, _ = LICENSES.get(kind, ("other", ""))
     extra: dict[str, Any] = {"license_name": f"{kind}-source-terms"} if license_id == "other" else {}
     data = DatasetCardData(
@@ -179,23 +193,23 @@ def card_data(m: dict[str, Any], shard_split: dict[int, str]) -> Any:
     return data
 
 
-def card_metadata(m: dict[str, Any], shard_split: dict[int, str] | None = None) -> dict[str, Any]:
+def card_metadata(m: Manifest, shard_split: dict[int, str] | None = None) -> dict[str, Any]:
     """The card's YAML as a dict (see :func:`card_data`)."""
     out: dict[str, Any] = card_data(m, shard_split or {}).to_dict()
     return out
 
 
-def card_text(m: dict[str, Any], shard_split: dict[int, str] | None = None) -> str:
+def card_text(m: Manifest, shard_split: dict[int, str] | None = None) -> str:
     from huggingface_hub import DatasetCard
 
     split_of = shard_split or {}
     data = card_data(m, split_of)
-    stages = m.get("stages", {})
-    counts = stages.get("ingest", {}).get("counts", {})
-    rows = {t: sum(f["rows"] for f in stages.get(s, {}).get("files", {}).get(t, []))
+    ingest = m["stages"].get("ingest")
+    counts = ingest["counts"] if ingest else {}
+    rows = {t: sum(f["rows"] for f in stage_files(m, s, t))
             for s in [*layout.STAGES, *(s for _, s in _card_configs(m)[len(CARD_CONFIGS):])]
             for t in layout.stage_tables(s)}
-    kind = str(stages.get("ingest", {}).get("source", {}).get("source", "synthetic")).split("/")[0]
+    kind = source_kind(m)
     splits = _split_order(set(split_of.values()) or {"train"})
     body = [
         "# NaVIDA training data",
@@ -239,13 +253,13 @@ def card_text(m: dict[str, Any], shard_split: dict[int, str] | None = None) -> s
     return str(card)
 
 
-def shard_splits(root: Path, m: dict[str, Any]) -> dict[int, str]:
+def shard_splits(root: Path, m: Manifest) -> dict[int, str]:
     """The split of each shard, from the trajectories' ``split`` column (ingest puts one split in a
     shard; a shard that holds several anyway is labelled ``mixed``)."""
     import pyarrow.parquet as pq
 
     out: dict[int, set[str]] = {}
-    for f in m.get("stages", {}).get("ingest", {}).get("files", {}).get("trajectories", []):
+    for f in stage_files(m, "ingest", "trajectories"):
         p = root / f["path"]
         if not p.exists():
             continue
@@ -254,5 +268,5 @@ def shard_splits(root: Path, m: dict[str, Any]) -> dict[int, str]:
     return {k: next(iter(v)) if len(v) == 1 else "mixed" for k, v in out.items() if v}
 
 
-def write_card(root: Path, m: dict[str, Any]) -> None:
+def write_card(root: Path, m: Manifest) -> None:
     write_bytes_atomic(root / layout.CARD, card_text(m, shard_splits(root, m)).encode())

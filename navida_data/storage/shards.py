@@ -11,7 +11,7 @@ import hashlib
 import json
 import os
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +20,7 @@ import pyarrow.parquet as pq
 
 from navida_data.errors import DatasetError, SchemaError
 from navida_data.storage import layout
+from navida_data.storage.model import FileEntry
 from navida_data.storage.schemas import check_schema, get_schema
 
 IMAGE_COLUMNS = {"image", "images"}
@@ -47,8 +48,8 @@ class FileRecord:
     bytes: int
     sha256: str
 
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+    def to_dict(self) -> FileEntry:
+        return {"path": self.path, "rows": self.rows, "bytes": self.bytes, "sha256": self.sha256}
 
 
 def sha256_file(path: Path) -> str:
@@ -59,7 +60,7 @@ def sha256_file(path: Path) -> str:
     return h.hexdigest()
 
 
-def file_matches(root: Path, rec: dict[str, Any]) -> bool:
+def file_matches(root: Path, rec: FileEntry) -> bool:
     """Whether the file a progress record lists (path, bytes, sha256) is on disk unchanged: what a
     resume checks before keeping a shard (hashing is cheap next to rebuilding it)."""
     p = root / rec["path"]

@@ -61,7 +61,7 @@ class NavEpisode:
 def iter_episodes(root: Path, split: str) -> Iterator[NavEpisode]:
     """Every (trajectory, instruction) of ``split`` in the dataset, in shard order."""
     m = load_manifest(root)
-    if "ingest" not in m.get("stages", {}):
+    if "ingest" not in m["stages"]:
         raise DatasetError(f"{root}: no ingest stage in the manifest; build the dataset first")
     cols = ["episode_id", "split", "scene_id", "instructions", "actions", "poses", "forward_m", "turn_deg", "info"]
     found = False

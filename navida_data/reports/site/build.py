@@ -36,6 +36,7 @@ from navida_data.reports.site.data import (
 from navida_data.reports.site.figures import split_stats, write_figures
 from navida_data.stages.engine import console
 from navida_data.storage.manifest import load_manifest
+from navida_data.storage.model import Manifest
 
 MARKER = ".navida-report"
 ASSETS = ("style.css", "report.js")
@@ -150,7 +151,7 @@ def build_report(dataset: Path, out: Path, cfg: ReportConfig = ReportConfig()) -
     return result
 
 
-def _build(dataset: Path, out: Path, m: dict[str, Any], shards: list[int], cfg: ReportConfig) -> ReportResult:
+def _build(dataset: Path, out: Path, m: Manifest, shards: list[int], cfg: ReportConfig) -> ReportResult:
     for a in ASSETS:
         _write(out / "assets" / a, resources.files("navida_data.reports.site").joinpath("static", a).read_bytes())
     with Progress(TextColumn("[bold]report[/bold] {task.description:<10}"), BarColumn(), MofNCompleteColumn(),

@@ -23,6 +23,7 @@ import pyarrow.parquet as pq
 from navida_data.errors import DatasetError
 from navida_data.reader import ShardFrames
 from navida_data.storage import layout
+from navida_data.storage.model import Manifest
 from navida_data.storage.schemas import check_schema
 from navida_data.storage.shards import shard_files, table_schema_name
 
@@ -50,11 +51,12 @@ class RejectGroup:
     first: list[dict[str, Any]] = field(default_factory=list)
 
 
-def complete(m: dict[str, Any], stage: str) -> bool:
-    return bool(m.get("stages", {}).get(stage, {}).get("complete"))
+def complete(m: Manifest, stage: str) -> bool:
+    st = m["stages"].get(stage)
+    return bool(st and st["complete"])
 
 
-def stage_files(m: dict[str, Any], root: Path, table: str, shard: int) -> list[Path]:
+def stage_files(m: Manifest, root: Path, table: str, shard: int) -> list[Path]:
     """The files of ``table`` for ``shard`` (empty when the stage that writes it has not run)."""
     stage = next(s for s, ts in layout.STAGE_TABLES.items() if table in ts)
     if not complete(m, stage):
@@ -101,7 +103,7 @@ def read_column(path: Path, columns: list[str]) -> pa.Table:
     return pf.read(columns=columns)
 
 
-def episode_index(root: Path, m: dict[str, Any], shards: Iterable[int]) -> list[EpisodeRef]:
+def episode_index(root: Path, m: Manifest, shards: Iterable[int]) -> list[EpisodeRef]:
     """Every trajectory's (shard, id, source, split), from the id columns only."""
     out = []
     for k in shards:
@@ -157,7 +159,7 @@ def _quotas(sizes: list[int], n: int) -> list[int]:
     return q
 
 
-def split_counts(root: Path, m: dict[str, Any], shards: Iterable[int]) -> dict[str, dict[str, int]]:
+def split_counts(root: Path, m: Manifest, shards: Iterable[int]) -> dict[str, dict[str, int]]:
     """Per source/split: trajectories, input episodes, frames, chunks (vln, ids), IDS and VLN samples.
 
     Read from the small columns only; the totals equal the manifest's (a test checks it).
@@ -241,7 +243,7 @@ class EpisodeData:
 SAMPLE_DROP = ("system_prompt",)
 
 
-def iter_episode_data(root: Path, m: dict[str, Any], chosen: list[EpisodeRef]) -> Iterator[EpisodeData]:
+def iter_episode_data(root: Path, m: Manifest, chosen: list[EpisodeRef]) -> Iterator[EpisodeData]:
     """The chosen episodes' rows, shard by shard (one shard's frames in memory at a time)."""
     by_shard: dict[int, list[EpisodeRef]] = {}
     for r in chosen:

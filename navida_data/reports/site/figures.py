@@ -9,10 +9,11 @@ from typing import Any
 
 from navida_data.reports.site.data import complete, read_column, stage_files
 from navida_data.reports.stats import merge, plot, shard_stats, summarise
+from navida_data.storage.model import Manifest
 from navida_data.storage.shards import shard_files
 
 
-def split_stats(root: Path, m: dict[str, Any], shards: list[int],
+def split_stats(root: Path, m: Manifest, shards: list[int],
                 advance: Callable[[], None] = lambda: None) -> dict[str, dict[str, Any]]:
     """``stats`` summaries per source/split (needs the chunk stage; empty without it)."""
     if not complete(m, "chunk"):

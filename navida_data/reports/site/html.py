@@ -12,6 +12,7 @@ from navida_data.core.grammar import SubAction, render
 from navida_data.reports.site.data import EpisodeData, EpisodeRef, RejectGroup
 from navida_data.reports.site.svg import path_svg
 from navida_data.storage import layout
+from navida_data.storage.model import Manifest
 
 ACTION_LABEL = {Action.STOP: ("■", "stop"), Action.FORWARD: ("↑", "forward"),
                 Action.TURN_LEFT: ("↰", "left"), Action.TURN_RIGHT: ("↱", "right")}
@@ -76,31 +77,30 @@ OVERVIEW_ROWS = (("input episodes", "ingest", "input_episodes"), ("ingested", "i
 SPLIT_COLUMNS = ("input episodes", "trajectories", "frames", "VLN chunks", "IDS chunks", "IDS samples", "VLN samples")
 
 
-def overview_counts(m: dict[str, Any]) -> dict[str, int | None]:
+def overview_counts(m: Manifest) -> dict[str, int | None]:
     """The manifest's totals shown in the overview (None: that stage has not run)."""
-    st = m.get("stages", {})
     out: dict[str, int | None] = {}
     for label, stage, key in OVERVIEW_ROWS:
-        c = st.get(stage, {}).get("counts") if st.get(stage, {}).get("complete") else None
-        out[label] = None if c is None else int(c.get(key, 0))
+        st = m["stages"].get(stage)
+        out[label] = int(st["counts"].get(key, 0)) if st and st["complete"] else None
     return out
 
 
-def _stage_section(m: dict[str, Any]) -> str:
+def _stage_section(m: Manifest) -> str:
     parts = []
-    stages = m.get("stages", {})
+    stages = m["stages"]
     for name in sorted(stages, key=lambda s: (layout.STAGES.index(s) if s in layout.STAGES else 99, s)):
         st = stages[name]
-        rows: dict[str, Any] = {"complete": "yes" if st.get("complete") else "NO (incomplete)"}
+        rows: dict[str, Any] = {"complete": "yes" if st["complete"] else "NO (incomplete)"}
         if "source" in st:
             rows["source"] = st["source"]
-        rows["config"] = st.get("config", {})
+        rows["config"] = st["config"]
         if st.get("inputs"):
             rows["inputs"] = st["inputs"]
         if st.get("upstream"):
             rows["upstream keys"] = st["upstream"]
-        rows["stage key"] = st.get("key", "")
-        seeds = {k: v for k, v in {**st.get("source", {}), **st.get("config", {})}.items() if "seed" in k}
+        rows["stage key"] = st["key"]
+        seeds = {k: v for k, v in {**st.get("source", {}), **st["config"]}.items() if "seed" in k}
         title = name + "".join(f" · {k.replace('_', ' ')} {v}" for k, v in seeds.items())
         parts.append(f'<div class="stage"><h3>{e(title)}</h3>{kv(rows)}</div>')
     return f'<div class="cols stages">{"".join(parts)}</div>'
@@ -123,7 +123,7 @@ def _rejects_section(groups: list[RejectGroup], total: int, first: int) -> str:
     return "".join(out)
 
 
-def index_page(name: str, m: dict[str, Any], splits: dict[str, dict[str, int]], groups: list[RejectGroup],
+def index_page(name: str, m: Manifest, splits: dict[str, dict[str, int]], groups: list[RejectGroup],
                rejects_total: int, rejects_first: int, figures: dict[str, str], summaries: dict[str, Any],
                episodes: list[tuple[EpisodeRef, dict[str, Any], str]], total_trajectories: int, seed: int,
                chosen_by_id: bool) -> str:

@@ -17,7 +17,7 @@ from typing import Any
 
 from navida_data.core.actions import Action, Units, heading
 from navida_data.errors import ConfigError, DatasetError
-from navida_data.reports.site.data import choose_episodes, episode_index, iter_episode_data
+from navida_data.reports.site.data import choose_episodes, complete, episode_index, iter_episode_data
 from navida_data.reports.site.html import chunk_text, chunking_rows
 from navida_data.storage.manifest import load_manifest
 
@@ -50,7 +50,7 @@ def export_rerun(root: Path, episode_id: str, out: Path) -> RerunExport:
     """Write ``episode_id`` of the dataset at ``root`` to ``out`` (an ``.rrd`` file), atomically."""
     rr = _rerun()
     m = load_manifest(root)
-    if not m.get("stages", {}).get("ingest", {}).get("complete"):
+    if not complete(m, "ingest"):
         raise DatasetError(f"{root}: the ingest stage is not complete")
     shards = list(range(int(m["stages"]["ingest"]["num_shards"])))
     ref = choose_episodes(episode_index(root, m, shards), 0, 0, [episode_id])

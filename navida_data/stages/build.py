@@ -1,0 +1,80 @@
+"""``build``: every stage of a pipeline file, in order, under one writer lock.
+
+The sequence lives here, not in the CLI: ingest, then chunk, then build-ids and build-vln where
+the pipeline has them, all on one engine. A caller that wants to show progress between stages
+(the CLI prints a table per stage) passes ``on_stage``; it is called with each stage's manifest
+entry as soon as that stage is recorded, and for ingest also when too many episodes were
+rejected, before the error propagates.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from navida_data.errors import TooManyRejects
+from navida_data.sources.base import Source
+from navida_data.stages.chunk import run_chunk
+from navida_data.stages.engine import Engine, EngineConfig, make_engine
+from navida_data.stages.ids import run_build_ids
+from navida_data.stages.ingest import IngestConfig, IngestResult, run_ingest
+from navida_data.stages.pipeline import Pipeline, load_pipeline
+from navida_data.stages.vln import run_build_vln
+from navida_data.storage.dataset_dir import writing
+from navida_data.storage.manifest import load_manifest
+from navida_data.storage.model import StageEntry, StageResult
+
+OnStage = Callable[[str, StageEntry, int], None]
+"""``on_stage(stage, manifest entry, shards resumed)``."""
+
+
+@dataclass
+class BuildResult:
+    """What a build did: the ingest's result and the entry of every later stage it ran, in order."""
+
+    ingest: IngestResult
+    stages: dict[str, StageResult] = field(default_factory=dict)
+
+
+def ingest_stage(source: Source, out: Path, cfg: IngestConfig, overwrite: bool = False,
+                 engine: Engine | EngineConfig | None = None, on_stage: OnStage | None = None) -> IngestResult:
+    """:func:`~navida_data.stages.ingest.run_ingest`, reporting the ingest entry to ``on_stage``
+    also when the reject fraction was exceeded (then :class:`TooManyRejects` propagates)."""
+    try:
+        res = run_ingest(source, out, cfg, overwrite, engine)
+    except TooManyRejects:
+        if on_stage is not None:
+            on_stage("ingest", load_manifest(out)["stages"]["ingest"], 0)
+        raise
+    if on_stage is not None:
+        on_stage("ingest", load_manifest(out)["stages"]["ingest"], res.resumed_shards)
+    return res
+
+
+def run_pipeline(pl: Pipeline, out: Path, overwrite: bool = False, workers: int | None = None,
+                 engine: str | None = None, on_stage: OnStage | None = None) -> BuildResult:
+    """Run every stage of ``pl`` into ``out``. ``workers`` and ``engine`` override the pipeline's
+    ``[engine]`` table; a rerun resumes each stage where it stopped."""
+    eng = make_engine(replace(pl.engine, workers=pl.engine.workers if workers is None else workers,
+                              kind=pl.engine.kind if engine is None else engine))
+
+    def done(stage: str, entry: StageResult) -> None:
+        result.stages[stage] = entry
+        if on_stage is not None:
+            on_stage(stage, entry, entry["resumed_shards"])
+
+    with writing(out, overwrite):  # one writer lock for every stage
+        result = BuildResult(ingest_stage(pl.source, out, pl.ingest, False, eng, on_stage))
+        done("chunk", run_chunk(out, pl.chunk, eng))
+        if pl.ids is not None:
+            done("ids", run_build_ids(out, pl.ids, eng))
+        if pl.vln is not None:
+            done("vln", run_build_vln(out, pl.vln, eng))
+    return result
+
+
+def build(pipeline: Path, out: Path, overwrite: bool = False, workers: int | None = None,
+          engine: str | None = None, on_stage: OnStage | None = None) -> BuildResult:
+    """Validate the whole pipeline file, then run it (see :func:`run_pipeline`)."""
+    return run_pipeline(load_pipeline(pipeline), out, overwrite, workers, engine, on_stage)

@@ -1,0 +1,58 @@
+"""The library's build: every stage of a pipeline in order, one lock, progress reported per stage."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from navida_data.errors import TooManyRejects
+from navida_data.stages.build import build
+from navida_data.storage import layout
+from navida_data.storage.manifest import load_manifest
+
+PIPELINE = """[ingest]
+source = "synthetic"
+episodes = 4
+episodes_per_scene = 2
+[ingest.shards]
+max_episodes = 2
+[chunk]
+seed = 3
+[ids]
+[vln]
+history = 4
+[engine]
+workers = 1
+"""
+
+
+def test_build_runs_every_stage_in_order_and_reports_each(tmp_path: Path) -> None:
+    p = tmp_path / "p.toml"
+    p.write_text(PIPELINE)
+    seen: list[tuple[str, str, int]] = []
+    res = build(p, tmp_path / "d", on_stage=lambda s, entry, resumed: seen.append((s, entry["key"], resumed)))
+    m = load_manifest(tmp_path / "d")
+    assert [s for s, _, _ in seen] == ["ingest", "chunk", "ids", "vln"]
+    assert all(key == m["stages"][s]["key"] for s, key, _ in seen)
+    assert res.ingest.ingested == 4 and res.ingest.num_shards == 2
+    assert list(res.stages) == ["chunk", "ids", "vln"]
+    assert res.stages["vln"]["config"]["history"] == 4 and res.stages["chunk"]["config"]["seed"] == 3
+    assert res.stages["ids"]["counts"]["samples"] == sum(f["rows"] for f in m["stages"]["ids"]["files"]["ids"])
+    # a second build of the same pipeline resumes every shard of every stage
+    seen.clear()
+    build(p, tmp_path / "d", on_stage=lambda s, entry, resumed: seen.append((s, entry["key"], resumed)))
+    assert [r for _, _, r in seen] == [2, 2, 2, 2]
+    assert not (tmp_path / "d" / layout.LOCK).read_bytes()
+
+
+def test_too_many_rejects_reports_the_ingest_entry_then_raises(tmp_path: Path) -> None:
+    ann = tmp_path / "a.jsonl"
+    ann.write_text('{"episode_id": "1", "video_id": "v", "instruction": "go", "actions": [9]}\n')
+    (tmp_path / "img").mkdir()
+    p = tmp_path / "p.toml"
+    p.write_text(f'[ingest]\nsource = "navida"\nannotations = "{ann}"\nimages = "{tmp_path / "img"}"\n[chunk]\n')
+    seen: list[str] = []
+    with pytest.raises(TooManyRejects):
+        build(p, tmp_path / "d", on_stage=lambda s, entry, resumed: seen.append(f"{s}:{entry['complete']}"))
+    assert seen == ["ingest:False"]

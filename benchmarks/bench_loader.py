@@ -45,7 +45,7 @@ def _build(tmp: Path, episodes: int) -> Path:
 
     root = tmp / "loader-bench"
     run_ingest(SyntheticSource(SyntheticConfig(episodes=episodes, seed=0, instructions_per_episode=3)), root,
-               IngestConfig(workers=2, max_episodes=max(episodes // 4, 1)))
+               IngestConfig(max_episodes=max(episodes // 4, 1)), engine=2)
     run_chunk(root, HPACConfig(), 2)
     run_build_vln(root, VLNConfig(), 2)
     return root

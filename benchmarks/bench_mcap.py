@@ -156,7 +156,7 @@ def bench_mcap(tmp: Path, mb: float = 200, workers: int = 1) -> dict[str, float]
     import datasets  # noqa: F401  (the dataset card imports it once per process: not part of the ingest rate)
 
     t = time.perf_counter()
-    res = run_ingest(McapSource(McapConfig((log,))), tmp / "ds", IngestConfig(workers=workers))
+    res = run_ingest(McapSource(McapConfig((log,))), tmp / "ds", IngestConfig(), engine=workers)
     ingest_s = time.perf_counter() - t
     out.update({"messages": n, "reader_s": reader_s, "reader_mb_per_s": size_mb / reader_s,
                 "reader_decoded_s": decoded_s, "reader_decoded_mb_per_s": size_mb / decoded_s,

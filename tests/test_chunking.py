@@ -72,7 +72,7 @@ def test_rechunking_with_another_seed_changes_chunks_and_clears_samples(synth_da
     d = tmp_path / "d"
     shutil.copytree(synth_dataset, d)
     before = pq.read_table(shard_files(d, "chunks", 0)[0]).to_pylist()
-    run_chunk(d, HPACConfig(seed=99), workers=1)
+    run_chunk(d, HPACConfig(seed=99), engine=1)
     after = pq.read_table(shard_files(d, "chunks", 0)[0]).to_pylist()
     assert before != after
     m = load_manifest(d)
@@ -87,7 +87,7 @@ def test_interrupted_stage_resumes(synth_dataset, tmp_path):
     layout.progress_path(d, "chunk", 1).unlink()
     for p in shard_files(d, "chunks", 1):
         p.rename(p.with_name(p.name + ".tmp-123"))
-    entry = run_chunk(d, HPACConfig(seed=0), workers=1)
+    entry = run_chunk(d, HPACConfig(seed=0), engine=1)
     assert entry["resumed_shards"] == 1
     assert not list(d.rglob("*.tmp-*"))
     assert tree(d) == tree(synth_dataset)

@@ -41,7 +41,7 @@ def all_files(root: Path) -> dict[str, bytes]:
 
 def ingest(root: Path, seed: int = 0, episodes: int = 3, **kw: object) -> object:
     return run_ingest(SyntheticSource(SyntheticConfig(episodes=episodes, seed=seed, episodes_per_scene=3)), root,
-                      IngestConfig(workers=1, max_episodes=kw.pop("max_episodes", 2)), **kw)  # type: ignore[arg-type]
+                      IngestConfig(max_episodes=kw.pop("max_episodes", 2)), **kw, engine=1)  # type: ignore[arg-type]
 
 
 # --- item 1: --overwrite removes only what a dataset owns -----------------------------------------
@@ -160,7 +160,7 @@ def test_reingest_with_the_same_key_touches_nothing_downstream(tmp_path):
     d = build_synthetic(tmp_path / "d", episodes=2, shard_episodes=1)
     before = all_files(d)
     res = run_ingest(SyntheticSource(SyntheticConfig(episodes=2, seed=0, episodes_per_scene=3)), d,
-                     IngestConfig(workers=1, max_episodes=1))
+                     IngestConfig(max_episodes=1), engine=1)
     assert res.resumed_shards == 2
     assert all_files(d) == before
     assert set(load_manifest(d)["stages"]) == {"ingest", "chunk", "ids", "vln"}
@@ -172,7 +172,7 @@ def test_reingest_with_another_key_names_the_change_and_the_stages(tmp_path):
     with pytest.raises(DatasetError, match=r"source\.seed 0 -> 1.*removes its stages ingest, chunk, ids, vln.*"
                                            r"--overwrite"):
         run_ingest(SyntheticSource(SyntheticConfig(episodes=2, seed=1, episodes_per_scene=3)), d,
-                   IngestConfig(workers=1, max_episodes=1))
+                   IngestConfig(max_episodes=1), engine=1)
     assert all_files(d) == before
 
 
@@ -191,7 +191,7 @@ def test_resume_rebuilds_a_same_size_corrupted_shard(tmp_path):
     _flip_byte(d / "frames" / "shard-00001-000.parquet")
     _flip_byte(d / "chunks" / "shard-00000-000.parquet")
     res = run_ingest(SyntheticSource(SyntheticConfig(episodes=2, seed=0, episodes_per_scene=3)), d,
-                     IngestConfig(workers=1, max_episodes=1))
+                     IngestConfig(max_episodes=1), engine=1)
     assert res.resumed_shards == 1  # shard 1 was rebuilt, not trusted
     from navida_data.core.hpac import HPACConfig
     from navida_data.stages.chunk import run_chunk

@@ -46,8 +46,8 @@ class Flaky(SyntheticSource):
 
 def test_shards_are_byte_identical_whatever_the_workers(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
-    run_ingest(SyntheticSource(CFG), a, IngestConfig(workers=1, max_episodes=3))
-    run_ingest(SyntheticSource(CFG), b, IngestConfig(workers=2, max_episodes=3))
+    run_ingest(SyntheticSource(CFG), a, IngestConfig(max_episodes=3), engine=1)
+    run_ingest(SyntheticSource(CFG), b, IngestConfig(max_episodes=3), engine=2)
     ta = tree(a)
     assert ta == tree(b)
     assert sum(k.startswith("frames/") for k in ta) == 3  # 3 + 3 + 1 episodes
@@ -55,13 +55,13 @@ def test_shards_are_byte_identical_whatever_the_workers(tmp_path):
 
 def test_interrupted_ingest_resumes_to_the_same_bytes(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
-    run_ingest(SyntheticSource(CFG), a, IngestConfig(workers=1, max_episodes=3))
+    run_ingest(SyntheticSource(CFG), a, IngestConfig(max_episodes=3), engine=1)
     with pytest.raises(KeyboardInterrupt):
-        run_ingest(Interrupted(CFG, at=5), b, IngestConfig(workers=1, max_episodes=3))
+        run_ingest(Interrupted(CFG, at=5), b, IngestConfig(max_episodes=3), engine=1)
     assert "ingest" not in load_manifest(b)["stages"]  # claimed as a dataset, ingest not recorded
     assert len(list((b / layout.PROGRESS_DIR / "ingest").glob("shard-*.json"))) == 1
     assert not list(b.rglob("*.tmp-*"))
-    res = run_ingest(SyntheticSource(CFG), b, IngestConfig(workers=1, max_episodes=3))
+    res = run_ingest(SyntheticSource(CFG), b, IngestConfig(max_episodes=3), engine=1)
     assert res.resumed_shards == 1
     assert tree(a) == tree(b)
 
@@ -69,7 +69,7 @@ def test_interrupted_ingest_resumes_to_the_same_bytes(tmp_path):
 def test_counts_add_up_and_rejects_are_reported(tmp_path):
     d = tmp_path / "d"
     with pytest.raises(TooManyRejects, match="2 of 7 input episodes rejected"):
-        run_ingest(Flaky(CFG, {1, 4}), d, IngestConfig(workers=1, max_episodes=3))
+        run_ingest(Flaky(CFG, {1, 4}), d, IngestConfig(max_episodes=3), engine=1)
     m = load_manifest(d)
     c = m["stages"]["ingest"]["counts"]
     assert (c["input_episodes"], c["ingested"], c["rejected"]) == (7, 5, 2)
@@ -78,14 +78,14 @@ def test_counts_add_up_and_rejects_are_reported(tmp_path):
     assert [r["episode_id"] for r in rejects] == ["synth-s2-000001", "synth-s2-000004"]
     assert rejects[0]["file"] == "ann.jsonl" and rejects[0]["line"] == 2 and rejects[0]["reason"] == "broken on purpose"
     # allowing more rejects finishes the same dataset without redoing the work
-    res = run_ingest(Flaky(CFG, {1, 4}), d, IngestConfig(workers=1, max_episodes=3, max_reject_fraction=0.5))
+    res = run_ingest(Flaky(CFG, {1, 4}), d, IngestConfig(max_episodes=3, max_reject_fraction=0.5), engine=1)
     assert (res.input_episodes, res.ingested, res.rejected) == (7, 5, 2)
     assert load_manifest(d)["stages"]["ingest"]["complete"]
 
 
 def test_strict_fails_at_first_bad_episode(tmp_path):
     with pytest.raises(InputError, match=r"ann.jsonl:2 \(episode synth-s2-000001\): broken on purpose"):
-        run_ingest(Flaky(CFG, {1}), tmp_path / "d", IngestConfig(workers=1, strict=True))
+        run_ingest(Flaky(CFG, {1}), tmp_path / "d", IngestConfig(strict=True), engine=1)
 
 
 def test_duplicate_episode_ids_are_rejected(tmp_path):
@@ -97,17 +97,17 @@ def test_duplicate_episode_ids_are_rejected(tmp_path):
             return ep
 
     res = run_ingest(Dup(SyntheticConfig(episodes=3, seed=2)), tmp_path / "d",
-                     IngestConfig(workers=1, max_reject_fraction=1.0))
+                     IngestConfig(max_reject_fraction=1.0), engine=1)
     assert res.rejected == 1 and res.rejects[0]["kind"] == "duplicate"
     assert "duplicate episode id" in res.rejects[0]["reason"] and res.rejects[0]["file"] == "dup.jsonl"
 
 
 def test_refuses_to_mix_datasets(tmp_path):
     d = tmp_path / "d"
-    run_ingest(SyntheticSource(SyntheticConfig(episodes=2, seed=1)), d, IngestConfig(workers=1))
+    run_ingest(SyntheticSource(SyntheticConfig(episodes=2, seed=1)), d, IngestConfig(), engine=1)
     with pytest.raises(DatasetError, match="--overwrite"):
-        run_ingest(SyntheticSource(SyntheticConfig(episodes=2, seed=2)), d, IngestConfig(workers=1))
-    run_ingest(SyntheticSource(SyntheticConfig(episodes=2, seed=2)), d, IngestConfig(workers=1), overwrite=True)
+        run_ingest(SyntheticSource(SyntheticConfig(episodes=2, seed=2)), d, IngestConfig(), engine=1)
+    run_ingest(SyntheticSource(SyntheticConfig(episodes=2, seed=2)), d, IngestConfig(), overwrite=True, engine=1)
     assert load_manifest(d)["stages"]["ingest"]["source"]["seed"] == 2
 
 

@@ -106,7 +106,8 @@ def test_valid_values_reach_the_configs_and_unset_keys_keep_the_defaults(tmp_pat
     pl = load_pipeline(p)
     assert (pl.ingest.strict, pl.ingest.max_reject_fraction, pl.ingest.max_episodes) == (True, 0.5, 2)
     assert pl.ingest.writer.max_bytes == 9 and pl.ingest.writer.max_rows == 1_000_000
-    assert pl.chunk.p == 1.0 and pl.chunk.n == 3 and pl.workers == 2 and pl.ingest.workers == 2
+    assert pl.chunk.p == 1.0 and pl.chunk.n == 3 and pl.workers == 2 and pl.engine.workers == 2
+    assert not hasattr(pl.ingest, "workers")  # where jobs run is the engine's, in one place
     assert pl.ids is not None and pl.ids.style == "navila" and pl.vln is not None and pl.vln.embed_images
 
 

@@ -76,7 +76,7 @@ def test_embedded_shards_give_the_same_images(synth_dataset, tmp_path):
 def test_frames_are_read_once_by_row_group(tmp_path):
     root = tmp_path / "d"
     run_ingest(SyntheticSource(SyntheticConfig(episodes=2, seed=3, episodes_per_scene=2)), root,
-               IngestConfig(workers=1, max_episodes=4, writer=WriterConfig(row_group_bytes=40_000)))
+               IngestConfig(max_episodes=4, writer=WriterConfig(row_group_bytes=40_000)), engine=1)
     run_chunk(root, HPACConfig(), 1)
     run_build_vln(root, VLNConfig(), 1)
     groups = sum(pq.ParquetFile(p).metadata.num_row_groups for p in shard_files(root, "frames", 0))
@@ -103,7 +103,7 @@ def test_sample_by_id_and_errors(synth_dataset, tmp_path):
     with pytest.raises(DatasetError, match="cannot be decoded"):
         decode_image(b"not an image")
     only_ids = tmp_path / "only"
-    run_ingest(SyntheticSource(SyntheticConfig(episodes=2, seed=0)), only_ids, IngestConfig(workers=1))
+    run_ingest(SyntheticSource(SyntheticConfig(episodes=2, seed=0)), only_ids, IngestConfig(), engine=1)
     run_chunk(only_ids, HPACConfig(), 1)
     run_build_ids(only_ids, IDSConfig(), 1)
     with pytest.raises(DatasetError, match="run `navida-data build-vln"):

@@ -175,7 +175,7 @@ def test_rejected_episode_is_listed_with_its_reason(tmp_path: Path) -> None:
              navida_line(3, "v3", [1, 1, 5, 0], "bad action")]
     ann, images = write_navida(tmp_path / "in", lines, {"v1": 6, "v2": 6, "v3": 5})
     d = tmp_path / "d"
-    run_ingest(NavidaSource(NavidaConfig(ann, images, "r2r")), d, IngestConfig(workers=1, max_reject_fraction=1.0))
+    run_ingest(NavidaSource(NavidaConfig(ann, images, "r2r")), d, IngestConfig(max_reject_fraction=1.0), engine=1)
     rejects = [json.loads(x) for x in (d / "rejects.jsonl").read_text().splitlines()]
     assert len(rejects) == 1
     out = tmp_path / "r"
@@ -195,7 +195,7 @@ def test_only_the_row_groups_of_chosen_episodes_are_read(tmp_path: Path, monkeyp
     d = tmp_path / "d"
     # small row groups: the writer flushes after each episode
     run_ingest(SyntheticSource(SyntheticConfig(episodes=4, seed=2, episodes_per_scene=4)), d,
-               IngestConfig(workers=1, max_episodes=4, writer=WriterConfig(row_group_bytes=20_000)))
+               IngestConfig(max_episodes=4, writer=WriterConfig(row_group_bytes=20_000)), engine=1)
     run_chunk(d, HPACConfig(seed=2), 1)
     frames_file = next((d / "frames").glob("*.parquet"))
     pf = pq.ParquetFile(frames_file)

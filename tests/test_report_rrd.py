@@ -67,7 +67,7 @@ def test_frameless_episode_with_gt_locations(tmp_path: Path) -> None:
 
     ep, gt = write_vlnce_subset(R2R_VAL_SEEN, tmp_path / "in", 3)
     d = tmp_path / "d"
-    run_ingest(VLNCESource(VLNCEConfig(ep, gt)), d, IngestConfig(workers=1))
+    run_ingest(VLNCESource(VLNCEConfig(ep, gt)), d, IngestConfig(), engine=1)
     row = pq.read_table(d / "trajectories").to_pylist()[0]
     out = tmp_path / "vs.rrd"
     res = export_rerun(d, row["episode_id"], out)

@@ -118,7 +118,7 @@ def test_build_ids_without_frames_says_so(tmp_path):
     from navida_data.stages.chunk import run_chunk
 
     src: Source = _NoFrames()
-    run_ingest(src, tmp_path / "d", IngestConfig(workers=1))
-    run_chunk(tmp_path / "d", HPACConfig(), workers=1)
+    run_ingest(src, tmp_path / "d", IngestConfig(), engine=1)
+    run_chunk(tmp_path / "d", HPACConfig(), engine=1)
     with pytest.raises(DatasetError, match="has no frames, and ids samples need images"):
-        run_build_ids(tmp_path / "d", IDSConfig(), workers=1)
+        run_build_ids(tmp_path / "d", IDSConfig(), engine=1)

@@ -16,7 +16,7 @@ from navida_data.storage import layout
 from navida_data.storage.shards import shard_files
 from tests.fixtures import image, navida_line, streamvln_entry, write_navida, write_streamvln
 
-LOOSE = IngestConfig(workers=1, max_reject_fraction=1.0)
+LOOSE = IngestConfig(max_reject_fraction=1.0)
 A = [1, 1, 2, 0]
 
 
@@ -24,7 +24,7 @@ def _ingest_navida(tmp_path, bad, frames=None, mutate=None):
     ann, images = write_navida(tmp_path / "in", [navida_line(1, "v1", A), bad], frames or {"v1": 4, "v2": 4})
     if mutate is not None:
         mutate(images)
-    res = run_ingest(NavidaSource(NavidaConfig(ann, images)), tmp_path / "out", LOOSE)
+    res = run_ingest(NavidaSource(NavidaConfig(ann, images)), tmp_path / "out", LOOSE, engine=1)
     assert (res.input_episodes, res.ingested, res.rejected) == (2, 1, 1)
     r = json.loads((tmp_path / "out" / layout.REJECTS).read_text())
     assert r["file"] == str(ann) and r["line"] == 2
@@ -78,7 +78,7 @@ def test_malformed_streamvln_fields_are_rejects(tmp_path):
                {**streamvln_entry(2, "b", [1, 2]), "video": "b\x00"}, "not an object",
                {**streamvln_entry(4, "b", [1, 2]), "instructions": ["fine", 7]}]
     ann, root = write_streamvln(tmp_path / "in", entries, {"a": 3, "b": 3})
-    res = run_ingest(StreamVLNSource(StreamVLNConfig(ann, root)), tmp_path / "out", LOOSE)
+    res = run_ingest(StreamVLNSource(StreamVLNConfig(ann, root)), tmp_path / "out", LOOSE, engine=1)
     assert (res.input_episodes, res.ingested, res.rejected) == (5, 1, 4)
     got = {r["episode_id"]: r["reason"] for r in res.rejects}
     assert "unknown action id [2] at index 1 of actions" in got["1"]
@@ -104,7 +104,7 @@ def test_jpeg_with_bytes_after_its_end_marker_is_accepted_as_stored(tmp_path):
     assert check_image(data, "f.jpg", "e").format == "jpeg"
     ann, images = write_navida(tmp_path / "in", [navida_line(1, "v1", A)], {"v1": 4})
     (images / "v1" / "frame_2.jpg").write_bytes(data)
-    res = run_ingest(NavidaSource(NavidaConfig(ann, images)), tmp_path / "out", LOOSE)
+    res = run_ingest(NavidaSource(NavidaConfig(ann, images)), tmp_path / "out", LOOSE, engine=1)
     assert (res.ingested, res.rejected) == (1, 0)
     import pyarrow.parquet as pq
 

@@ -26,7 +26,7 @@ ROSBAG2 = SHARED / "data" / "mcap" / "rosbag2_base_msgs"
 def ingest(tmp_path, *logs, name="d", max_reject_fraction=0.0, **kw):
     src = McapSource(McapConfig(tuple(logs), **kw))
     out = tmp_path / name
-    res = run_ingest(src, out, IngestConfig(workers=1, max_reject_fraction=max_reject_fraction))
+    res = run_ingest(src, out, IngestConfig(max_reject_fraction=max_reject_fraction), engine=1)
     rows = pq.read_table(out / "trajectories").to_pylist()
     return src, res, rows, out
 
@@ -94,7 +94,7 @@ def test_real_turtlebot_log_two_episodes_at_the_gap(tmp_path):
     # the gap of 1.76 s lies between the episodes
     gap = (rows[1]["timestamps_ns"][0] - rows[0]["timestamps_ns"][-1]) / 1e9
     assert gap >= 1.76
-    run_chunk(out, HPACConfig(seed=0), workers=1)
+    run_chunk(out, HPACConfig(seed=0), engine=1)
     from navida_data.reports.stats import collect
 
     stats = collect(out)
@@ -202,8 +202,8 @@ def test_end_to_end_ids_triplets_show_the_logged_images(tmp_path):
     log = tmp_path / "robot.mcap"
     d = write_log(log, "cdr_odom")
     _, _, rows, out = ingest(tmp_path, log)
-    run_chunk(out, HPACConfig(seed=0), workers=1)
-    run_build_ids(out, IDSConfig(), workers=1)
+    run_chunk(out, HPACConfig(seed=0), engine=1)
+    run_build_ids(out, IDSConfig(), engine=1)
     ids = pq.read_table(out / "ids").to_pylist()
     assert ids
     frames = dict(d.frames)

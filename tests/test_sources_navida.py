@@ -20,7 +20,7 @@ from navida_data.storage.shards import shard_files
 from tests.fixtures import image, navida_line, write_navida
 
 A = [1, 1, 1, 2, 2, 1, 1, 1, 1, 3, 1, 0]  # 12 actions
-LOOSE = IngestConfig(workers=1, max_reject_fraction=1.0)
+LOOSE = IngestConfig(max_reject_fraction=1.0)
 
 
 def ingest(tmp_path, lines, frames, cfg=LOOSE, check=FrameCheck(), **kw):
@@ -47,9 +47,9 @@ def test_release_layout_flows_through_every_stage(tmp_path):
     assert [f["image"] for f in v1] == [image(k) for k in range(13)]  # bytes passed through, numeric order
     v2 = [f for f in frames if f["episode_id"] == "v2"]
     assert len(v2) == 7 and v2[6]["image"] == v2[5]["image"]
-    run_chunk(out, HPACConfig(), workers=1)
-    ids = run_build_ids(out, IDSConfig(), workers=1)
-    vln = run_build_vln(out, VLNConfig(), workers=1)
+    run_chunk(out, HPACConfig(), engine=1)
+    ids = run_build_ids(out, IDSConfig(), engine=1)
+    vln = run_build_vln(out, VLNConfig(), engine=1)
     chunks = pq.read_table(shard_files(out, "chunks", 0)[0]).to_pylist()
     n_vln = {c["episode_id"]: len(c["chunks"]) for c in chunks if c["task"] == "vln"}
     # one VLN sample per chunk and instruction; IDS once per trajectory
@@ -106,7 +106,7 @@ def test_bad_frames_reject_the_episode_with_its_reason(tmp_path, case):
                                {"v1": 13, "v2": 13})
     mutate(images)
     out = tmp_path / "out"
-    res = run_ingest(NavidaSource(NavidaConfig(ann, images)), out, LOOSE)
+    res = run_ingest(NavidaSource(NavidaConfig(ann, images)), out, LOOSE, engine=1)
     assert (res.input_episodes, res.ingested, res.rejected) == (2, 1, 1)
     r = json.loads((out / layout.REJECTS).read_text())
     assert r["kind"] == kind and text in r["reason"], r
@@ -139,7 +139,7 @@ def test_invalid_utf8_line(tmp_path):
     ann, images = write_navida(tmp_path / "in", [navida_line(1, "v1", A)], {"v1": 13})
     with open(ann, "ab") as f:
         f.write(b'{"episode_id": 2, "video_id": "v1", "instruction": "caf\xe9", "actions": [0]}\n')
-    res = run_ingest(NavidaSource(NavidaConfig(ann, images)), tmp_path / "out", LOOSE)
+    res = run_ingest(NavidaSource(NavidaConfig(ann, images)), tmp_path / "out", LOOSE, engine=1)
     assert res.rejects[0]["kind"] == "invalid_utf8" and res.rejects[0]["line"] == 2
 
 
@@ -150,7 +150,7 @@ def test_symlink_leaving_the_root_is_refused(tmp_path):
         (outside / f"frame_{k}.jpg").write_bytes(image(k))
     ann, images = write_navida(tmp_path / "in", [navida_line(1, "v1", A)], {})
     (images / "v1").symlink_to(outside)
-    res = run_ingest(NavidaSource(NavidaConfig(ann, images)), tmp_path / "out", LOOSE)
+    res = run_ingest(NavidaSource(NavidaConfig(ann, images)), tmp_path / "out", LOOSE, engine=1)
     assert res.rejected == 1 and res.rejects[0]["kind"] == "unsafe_path"
 
 
@@ -164,10 +164,10 @@ def test_policy_fraction_and_strict(tmp_path):
     ann, images = write_navida(tmp_path / "in", lines, {"v0": 13, "v1": 13, "v3": 13})  # v2 has no frames
     src = NavidaSource(NavidaConfig(ann, images))
     with pytest.raises(TooManyRejects, match="1 of 4 input episodes rejected"):
-        run_ingest(src, tmp_path / "a", IngestConfig(workers=1))
+        run_ingest(src, tmp_path / "a", IngestConfig(), engine=1)
     with pytest.raises(InputError, match=r"annotations.jsonl:3 \(episode 2\): frame directory .* does not exist"):
-        run_ingest(src, tmp_path / "b", IngestConfig(workers=1, strict=True))
-    res = run_ingest(src, tmp_path / "c", IngestConfig(workers=2, max_reject_fraction=0.3))
+        run_ingest(src, tmp_path / "b", IngestConfig(strict=True), engine=1)
+    res = run_ingest(src, tmp_path / "c", IngestConfig(max_reject_fraction=0.3), engine=2)
     assert (res.ingested, res.rejected) == (3, 1)
     counts = json.loads((tmp_path / "c" / "manifest.json").read_text())["stages"]["ingest"]["counts"]
     assert counts["annotated_with_frames"] == 3 and counts["input_episodes"] == 4

@@ -21,7 +21,7 @@ from navida_data.sources.vlnce import VLNCEConfig, VLNCESource
 from navida_data.stages.ingest import IngestConfig, run_ingest
 from tests.fixtures import write_navida, write_streamvln
 
-LOOSE = IngestConfig(workers=1, max_reject_fraction=1.0)
+LOOSE = IngestConfig(max_reject_fraction=1.0)
 MISSING = object()
 """A field left out of the record."""
 
@@ -50,7 +50,7 @@ def write_vlnce(root: Path, episodes: list[Any], gt: dict[str, Any]) -> tuple[Pa
 
 def ingest_vlnce(root: Path, episodes: list[Any], gt: dict[str, Any]):  # type: ignore[no-untyped-def]
     ep, g = write_vlnce(root / "in", episodes, gt)
-    return run_ingest(VLNCESource(VLNCEConfig(ep, g)), root / "out", LOOSE), str(ep), str(g)
+    return run_ingest(VLNCESource(VLNCEConfig(ep, g)), root / "out", LOOSE, engine=1), str(ep), str(g)
 
 
 @pytest.mark.parametrize(("change", "kind", "text"), [
@@ -162,7 +162,7 @@ def test_navida_records_with_arbitrary_fields(navida_images, recs):
         goods = [{**NAVIDA_GOOD, "episode_id": f"e{i}"} for i in range(len(recs))]
         fields = [{**f, "episode_id": f"e{i}"} if f["episode_id"] == 0 else f for i, f in enumerate(recs)]
         ann.write_text("".join(json.dumps(materialise(f)) + "\n" for f in fields))
-        res = run_ingest(NavidaSource(NavidaConfig(ann, navida_images)), Path(tmp) / "out", LOOSE)
+        res = run_ingest(NavidaSource(NavidaConfig(ann, navida_images)), Path(tmp) / "out", LOOSE, engine=1)
     check_result(res, len(recs))
     ids = [str(f.get("episode_id")) for f in fields]
     rejected = {r["line"]: r for r in res.rejects}
@@ -196,7 +196,7 @@ def test_streamvln_entries_with_arbitrary_fields(streamvln_root, recs):
     with tempfile.TemporaryDirectory() as tmp:
         ann = Path(tmp) / "annotations.json"
         ann.write_text(json.dumps(entries))
-        res = run_ingest(StreamVLNSource(StreamVLNConfig(ann, streamvln_root)), Path(tmp) / "out", LOOSE)
+        res = run_ingest(StreamVLNSource(StreamVLNConfig(ann, streamvln_root)), Path(tmp) / "out", LOOSE, engine=1)
         accepted = ingested_ids(Path(tmp) / "out")
     check_result(res, len(recs))
     labels = [_label(e, i, "id") for i, e in enumerate(entries)]

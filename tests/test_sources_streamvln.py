@@ -17,7 +17,7 @@ from navida_data.storage.shards import shard_files
 from tests.fixtures import image, streamvln_entry, write_streamvln
 
 A = [1, 1, 2, 2, 2, 1, 1, 1, 1, 1, 3]  # recorded actions after the placeholder: 11, STOP never recorded
-LOOSE = IngestConfig(workers=1, max_reject_fraction=1.0)
+LOOSE = IngestConfig(max_reject_fraction=1.0)
 
 
 @pytest.mark.parametrize("first", [0, 1])
@@ -26,7 +26,7 @@ def test_layout_converts_actions_and_flows_through(tmp_path, first):
     entries = [streamvln_entry(0, "images/ep_a", A), streamvln_entry(1, "images/ep_b", A[:4], ["one"])]
     ann, root = write_streamvln(tmp_path / "in", entries, {"images/ep_a": 12, "images/ep_b": 5}, first=first)
     out = tmp_path / "out"
-    res = run_ingest(StreamVLNSource(StreamVLNConfig(ann, root)), out, LOOSE)
+    res = run_ingest(StreamVLNSource(StreamVLNConfig(ann, root)), out, LOOSE, engine=1)
     assert (res.input_episodes, res.ingested, res.rejected) == (2, 2, 0)
     traj = pq.read_table(shard_files(out, "trajectories", 0)[0]).to_pylist()
     assert traj[0]["actions"] == A + [0] and traj[0]["num_frames"] == 13
@@ -34,9 +34,9 @@ def test_layout_converts_actions_and_flows_through(tmp_path, first):
     frames = pq.read_table(shard_files(out, "frames", 0)[0]).to_pylist()
     a = [f["image"] for f in frames if f["episode_id"] == traj[0]["episode_id"]]
     assert a[:12] == [image(k) for k in range(12)] and a[12] == a[11]
-    run_chunk(out, HPACConfig(), workers=1)
-    run_build_ids(out, IDSConfig(), workers=1)
-    vln = run_build_vln(out, VLNConfig(), workers=1)
+    run_chunk(out, HPACConfig(), engine=1)
+    run_build_ids(out, IDSConfig(), engine=1)
+    vln = run_build_vln(out, VLNConfig(), engine=1)
     chunks = pq.read_table(shard_files(out, "chunks", 0)[0]).to_pylist()
     n = [len(c["chunks"]) for c in chunks if c["task"] == "vln"]
     assert len(n) == 3  # records: two instructions of entry 0, one of entry 1
@@ -64,7 +64,7 @@ def test_bad_entries(tmp_path, case):
     bad = {**streamvln_entry(7, "images/ep_a", A), **change}
     ann, root = write_streamvln(tmp_path / "in", [streamvln_entry(0, "images/ep_b", A), bad],
                                 {"images/ep_a": 12, "images/ep_b": 12})
-    res = run_ingest(StreamVLNSource(StreamVLNConfig(ann, root)), tmp_path / "out", LOOSE)
+    res = run_ingest(StreamVLNSource(StreamVLNConfig(ann, root)), tmp_path / "out", LOOSE, engine=1)
     assert (res.input_episodes, res.ingested, res.rejected) == (2, 1, 1)
     r = json.loads((tmp_path / "out" / layout.REJECTS).read_text())
     assert r["kind"] == kind and text in r["reason"] and r["episode_id"] == "7", r
@@ -74,7 +74,7 @@ def test_duplicate_ids(tmp_path):
     ann, root = write_streamvln(tmp_path / "in", [streamvln_entry(0, "images/ep_a", A),
                                                   streamvln_entry(0, "images/ep_b", A)],
                                 {"images/ep_a": 12, "images/ep_b": 12})
-    res = run_ingest(StreamVLNSource(StreamVLNConfig(ann, root)), tmp_path / "out", LOOSE)
+    res = run_ingest(StreamVLNSource(StreamVLNConfig(ann, root)), tmp_path / "out", LOOSE, engine=1)
     assert res.rejected == 1 and res.rejects[0]["kind"] == "duplicate"
 
 
@@ -85,7 +85,7 @@ def test_broken_annotation_file_is_one_clear_error(tmp_path, content, reason):
     ann = tmp_path / "annotations.json"
     ann.write_bytes(content)
     with pytest.raises(InputError, match=reason) as e:
-        run_ingest(StreamVLNSource(StreamVLNConfig(ann, tmp_path)), tmp_path / "out", LOOSE)
+        run_ingest(StreamVLNSource(StreamVLNConfig(ann, tmp_path)), tmp_path / "out", LOOSE, engine=1)
     assert str(ann) in str(e.value)
 
 
@@ -93,7 +93,7 @@ def test_missing_image_folders_are_counted(tmp_path):
     # like StreamVLN's R2R release: annotations for episodes whose frames were never shipped
     entries = [streamvln_entry(i, f"images/ep_{i}", A) for i in range(5)]
     ann, root = write_streamvln(tmp_path / "in", entries, {"images/ep_0": 12, "images/ep_3": 12})
-    res = run_ingest(StreamVLNSource(StreamVLNConfig(ann, root)), tmp_path / "out", LOOSE)
+    res = run_ingest(StreamVLNSource(StreamVLNConfig(ann, root)), tmp_path / "out", LOOSE, engine=1)
     counts = json.loads((tmp_path / "out" / "manifest.json").read_text())["stages"]["ingest"]["counts"]
     assert (counts["input_episodes"], counts["annotated_with_frames"], counts["rejected"]) == (5, 2, 3)
     assert counts["rejects_by_kind"] == {"frames_not_released": 3} and res.ingested == 2
@@ -105,7 +105,7 @@ def test_release_quirks_absent_folders_string_instructions_and_min_actions(tmp_p
     entries = [streamvln_entry(0, "images/ep_a", A), streamvln_entry(1, "images/never_shipped", A),
                {**streamvln_entry(2, "images/ep_b", A[:2]), "instructions": "walk to the door"}]
     ann, root = write_streamvln(tmp_path / "in", entries, {"images/ep_a": 12, "images/ep_b": 3})
-    res = run_ingest(StreamVLNSource(StreamVLNConfig(ann, root)), tmp_path / "out", IngestConfig(workers=1))
+    res = run_ingest(StreamVLNSource(StreamVLNConfig(ann, root)), tmp_path / "out", IngestConfig(), engine=1)
     assert (res.input_episodes, res.ingested, res.rejected) == (3, 2, 1)
     assert res.reason_counts == {"frames_not_released": 1}
     m = json.loads((tmp_path / "out" / "manifest.json").read_text())["stages"]["ingest"]
@@ -114,14 +114,14 @@ def test_release_quirks_absent_folders_string_instructions_and_min_actions(tmp_p
     assert [i["text"] for i in traj[1]["instructions"]] == ["walk to the door"]  # a string, wrapped
     # --min-actions 4 skips entries with fewer actions entries, as StreamVLN's loader; a selection
     res = run_ingest(StreamVLNSource(StreamVLNConfig(ann, root, min_actions=4)), tmp_path / "o2",
-                     IngestConfig(workers=1), overwrite=True)
+                     IngestConfig(), overwrite=True, engine=1)
     assert (res.ingested, res.rejected) == (1, 2)
     assert res.reason_counts == {"filtered_min_actions": 1, "frames_not_released": 1}
     # a partial or broken frame set still counts against the fraction
     (root / "images" / "ep_a" / "rgb" / "005.jpg").unlink()
     with pytest.raises(TooManyRejects):
-        run_ingest(StreamVLNSource(StreamVLNConfig(ann, root)), tmp_path / "o3", IngestConfig(workers=1))
+        run_ingest(StreamVLNSource(StreamVLNConfig(ann, root)), tmp_path / "o3", IngestConfig(), engine=1)
     # and the next stage says the ingest is incomplete, and why
     with pytest.raises(DatasetError, match=r"stage 'ingest' is incomplete \(1 of 3 input episodes were rejected, "
                        r"more than --max-reject-fraction 0.01 allows"):
-        run_chunk(tmp_path / "o3", HPACConfig(), workers=1)
+        run_chunk(tmp_path / "o3", HPACConfig(), engine=1)

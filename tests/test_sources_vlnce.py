@@ -19,15 +19,15 @@ from tests.conftest import R2R_VAL_SEEN
 from tests.fixtures import write_frames_for, write_vlnce_subset
 
 pytestmark = pytest.mark.skipif(not R2R_VAL_SEEN.exists(), reason="shared R2R-CE data not present")
-LOOSE = IngestConfig(workers=1, max_reject_fraction=1.0)
+LOOSE = IngestConfig(max_reject_fraction=1.0)
 
 
 @pytest.fixture(scope="module")
 def val_seen(tmp_path_factory):
     out = tmp_path_factory.mktemp("vs") / "d"
     src = VLNCESource(VLNCEConfig(R2R_VAL_SEEN / "val_seen.json.gz", R2R_VAL_SEEN / "val_seen_gt.json.gz"))
-    res = run_ingest(src, out, IngestConfig(workers=2))
-    run_chunk(out, HPACConfig(), workers=2)
+    res = run_ingest(src, out, IngestConfig(), engine=2)
+    run_chunk(out, HPACConfig(), engine=2)
     return res, out
 
 
@@ -67,8 +67,8 @@ def test_a_subset_of_the_split_chunks_exactly_as_the_whole_split(val_seen, tmp_p
     ep, gt = write_vlnce_subset(R2R_VAL_SEEN, tmp_path / "in", 12)
     ep, gt = ep.rename(ep.with_name("vs12.json.gz")), gt.rename(gt.with_name("vs12_gt.json.gz"))
     out = tmp_path / "out"
-    run_ingest(VLNCESource(VLNCEConfig(ep, gt)), out, LOOSE)
-    run_chunk(out, HPACConfig(), workers=1)
+    run_ingest(VLNCESource(VLNCEConfig(ep, gt)), out, LOOSE, engine=1)
+    run_chunk(out, HPACConfig(), engine=1)
     sub, full = _chunks_by_record(out), _chunks_by_record(whole)
     assert len(sub) == 2 * 12  # one vln and one ids chunking per record
     assert all(sub[k] == full[k] for k in sub)  # seeded by (seed, task, record) only, not by the file name
@@ -87,15 +87,15 @@ def test_poses_come_from_the_start_quaternion(val_seen):
 def test_build_without_frames_says_the_dataset_has_none(val_seen):
     _, out = val_seen
     with pytest.raises(DatasetError, match="has no frames"):
-        run_build_ids(out, IDSConfig(), workers=1)
+        run_build_ids(out, IDSConfig(), engine=1)
     with pytest.raises(DatasetError, match="has no frames"):
-        run_build_vln(out, VLNConfig(), workers=1)
+        run_build_vln(out, VLNConfig(), engine=1)
 
 
 def test_wrong_turn_unit_is_named(tmp_path):
     ep, gt = write_vlnce_subset(R2R_VAL_SEEN, tmp_path / "in", 9)
     out = tmp_path / "out30"
-    run_ingest(VLNCESource(VLNCEConfig(ep, gt, turn_deg=30)), out, LOOSE)
+    run_ingest(VLNCESource(VLNCEConfig(ep, gt, turn_deg=30)), out, LOOSE, engine=1)
     rep = validate(out, hashes=False)
     msgs = [p.message for p in rep.problems if p.check == "replay"]
     assert msgs and all("wrong turn unit" in m and "--turn-deg 15" in m for m in msgs)
@@ -110,7 +110,7 @@ def test_thirty_degree_data_replayed_at_fifteen_is_named(tmp_path):
 
     ep, gt = write_vlnce_subset(R2R_VAL_SEEN, tmp_path / "in", 6, edit=to_30)
     out = tmp_path / "out"
-    run_ingest(VLNCESource(VLNCEConfig(ep, gt)), out, LOOSE)
+    run_ingest(VLNCESource(VLNCEConfig(ep, gt)), out, LOOSE, engine=1)
     msgs = [p.message for p in validate(out, hashes=False).problems]
     assert msgs and all("wrong turn unit" in m and "--turn-deg 30" in m for m in msgs)
     assert validate(out, hashes=False, replay_tolerance_m=100).ok
@@ -133,11 +133,11 @@ def test_frames_from_navida_or_janusvln_directories(tmp_path, style):
     for e in (eps[1], eps[3]):
         write_frames_for(frames, str(e["episode_id"]), gtd[str(e["episode_id"])]["actions"], style)
     out = tmp_path / "out"
-    res = run_ingest(VLNCESource(VLNCEConfig(ep, gt, frames)), out, LOOSE)
+    res = run_ingest(VLNCESource(VLNCEConfig(ep, gt, frames)), out, LOOSE, engine=1)
     assert (res.ingested, res.rejected) == (6, 0)
-    run_chunk(out, HPACConfig(), workers=1)
-    ids = run_build_ids(out, IDSConfig(), workers=1)
-    vln = run_build_vln(out, VLNConfig(), workers=1)
+    run_chunk(out, HPACConfig(), engine=1)
+    ids = run_build_ids(out, IDSConfig(), engine=1)
+    vln = run_build_vln(out, VLNConfig(), engine=1)
     chunks = pq.read_table(shard_files(out, "chunks", 0)[0]).to_pylist()
     n_ids = sum(len([c for c in r["chunks"] if c["sub_actions"] != [{"action": 0, "count": 1}]])
                 for r in chunks if r["task"] == "ids")
@@ -171,7 +171,7 @@ def test_janusvln_names_that_disagree_with_gt_reject_the_trajectory(tmp_path):
     d = tmp_path / "frames" / str(e["episode_id"])
     k = next(i for i, a in enumerate(actions) if a == 1)
     (d / f"step_{k:04d}_move_forward.png").rename(d / f"step_{k:04d}_turn_left.png")
-    res = run_ingest(VLNCESource(VLNCEConfig(ep, gt, tmp_path / "frames")), tmp_path / "out", LOOSE)
+    res = run_ingest(VLNCESource(VLNCEConfig(ep, gt, tmp_path / "frames")), tmp_path / "out", LOOSE, engine=1)
     assert res.rejected == 3 and res.ingested == 0  # all three instructions of the trajectory
     assert all(r["kind"] == "frames_disagree" and "says turn_left but gt action" in r["reason"] for r in res.rejects)
 
@@ -187,7 +187,7 @@ def test_janusvln_every_episode_folder_is_checked(tmp_path):
     d = tmp_path / "frames" / eps[2]
     k = next(i for i, a in enumerate(actions) if a == 1)
     (d / f"step_{k:04d}_move_forward.png").rename(d / f"step_{k:04d}_turn_left.png")
-    res = run_ingest(VLNCESource(VLNCEConfig(ep, gt, tmp_path / "frames")), tmp_path / "out", LOOSE)
+    res = run_ingest(VLNCESource(VLNCEConfig(ep, gt, tmp_path / "frames")), tmp_path / "out", LOOSE, engine=1)
     assert (res.ingested, res.rejected) == (2, 1)
     assert res.rejects[0]["episode_id"] == eps[2] and res.rejects[0]["kind"] == "frames_disagree"
     assert f"step_{k:04d}_turn_left.png says turn_left" in res.rejects[0]["reason"]
@@ -200,7 +200,7 @@ def test_missing_frames_reject_every_instruction_of_the_trajectory(tmp_path):
     eps = _first_ids(ep)
     gtd = json.loads(__import__("gzip").open(gt).read())
     write_frames_for(tmp_path / "frames", str(eps[0]["episode_id"]), gtd[str(eps[0]["episode_id"])]["actions"])
-    res = run_ingest(VLNCESource(VLNCEConfig(ep, gt, tmp_path / "frames")), tmp_path / "out", LOOSE)
+    res = run_ingest(VLNCESource(VLNCEConfig(ep, gt, tmp_path / "frames")), tmp_path / "out", LOOSE, engine=1)
     assert (res.ingested, res.rejected) == (3, 3)
     assert {r["episode_id"] for r in res.rejects} == {str(e["episode_id"]) for e in eps[3:]}
     assert all(r["kind"] == "missing_frames" for r in res.rejects)
@@ -218,7 +218,7 @@ def test_gt_errors_and_language_filter(tmp_path):
 
     ep, gt = write_vlnce_subset(R2R_VAL_SEEN, tmp_path / "in", 15, edit=edit)
     res = run_ingest(VLNCESource(VLNCEConfig(ep, gt)), tmp_path / "out",
-                     IngestConfig(workers=1, max_reject_fraction=0.25))
+                     IngestConfig(max_reject_fraction=0.25), engine=1)
     kinds = {r["episode_id"]: r["kind"] for r in res.rejects}
     assert res.input_episodes == 15 == res.ingested + res.rejected
     assert sorted(kinds.values()) == ["empty_instruction", "filtered_language", "filtered_language",

@@ -45,12 +45,12 @@ def variants(synth_dataset, tmp_path_factory):
     root = tmp_path_factory.mktemp("variants") / "d"
     shutil.copytree(synth_dataset, root)
     ids_before = {p.name: p.read_bytes() for p in (root / "ids").iterdir()}
-    run_chunk(root, HPACConfig(n=1, p=1.0), workers=1, name="n1")
-    run_build_vln(root, VLNConfig(chunking="n1"), workers=1)
-    run_build_ids(root, IDSConfig(chunking="n1"), workers=1)
-    run_build_ids(root, IDSConfig(variant=IdsVariant.mcq, seed=5), workers=1)
-    run_build_ids(root, IDSConfig(variant=IdsVariant.noised, seed=5), workers=1)
-    run_build_ids(root, IDSConfig(sources=("r2r", "rxr")), workers=1)
+    run_chunk(root, HPACConfig(n=1, p=1.0), engine=1, name="n1")
+    run_build_vln(root, VLNConfig(chunking="n1"), engine=1)
+    run_build_ids(root, IDSConfig(chunking="n1"), engine=1)
+    run_build_ids(root, IDSConfig(variant=IdsVariant.mcq, seed=5), engine=1)
+    run_build_ids(root, IDSConfig(variant=IdsVariant.noised, seed=5), engine=1)
+    run_build_ids(root, IDSConfig(sources=("r2r", "rxr")), engine=1)
     return root, ids_before
 
 
@@ -107,12 +107,12 @@ def test_variants_are_reproducible(variants, synth_dataset, tmp_path):
     root, _ = variants
     again = tmp_path / "again"
     shutil.copytree(synth_dataset, again)
-    run_build_ids(again, IDSConfig(variant=IdsVariant.mcq, seed=5), workers=2)
-    run_build_ids(again, IDSConfig(variant=IdsVariant.noised, seed=5), workers=2)
+    run_build_ids(again, IDSConfig(variant=IdsVariant.mcq, seed=5), engine=2)
+    run_build_ids(again, IDSConfig(variant=IdsVariant.noised, seed=5), engine=2)
     for c in ("ids_mcq", "ids_noised"):
         a, b = sorted((root / c).iterdir()), sorted((again / c).iterdir())
         assert [p.read_bytes() for p in a] == [p.read_bytes() for p in b]
-    run_build_ids(again, IDSConfig(variant=IdsVariant.mcq, seed=6), workers=1)
+    run_build_ids(again, IDSConfig(variant=IdsVariant.mcq, seed=6), engine=1)
     assert [p.read_bytes() for p in sorted((again / "ids_mcq").iterdir())] != \
         [p.read_bytes() for p in sorted((root / "ids_mcq").iterdir())]
 
@@ -124,4 +124,4 @@ def test_variant_configs_export_and_errors(variants, tmp_path):
     with pytest.raises(ConfigError, match="not a valid"):
         IDSConfig(sources=("R2R!",))
     with pytest.raises(ConfigError, match="chunking name"):
-        run_chunk(root, HPACConfig(), workers=1, name="Bad Name")
+        run_chunk(root, HPACConfig(), engine=1, name="Bad Name")

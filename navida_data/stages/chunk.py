@@ -84,13 +84,12 @@ def chunk_shard(root: Path, shard: int, cfg: HPACConfig,
     return {table: w.records}, counts
 
 
-def run_chunk(root: Path, cfg: HPACConfig, engine: EngineLike = None,
-        *, workers: int | None = None, name: str = "") -> StageResult:
-    """``workers`` is a shorthand for a local engine with that many processes. ``name`` makes a
+def run_chunk(root: Path, cfg: HPACConfig, engine: EngineLike = None, *, name: str = "") -> StageResult:
+    """Chunk every record of the dataset at ``root`` on ``engine``. ``name`` makes a
     named chunking (stage ``chunk_<name>``, table ``chunks_<name>``) beside the default one, for
     samples configs built with ``chunking=name``."""
     if name and not layout.NAME_RE.match(name):
         raise ConfigError(f"chunking name {name!r}: use lower-case letters, digits and _")
     stage = layout.chunk_stage(name)
     return run_stage(root, stage, cfg, partial(chunk_shard, table=layout.stage_tables(stage)[0]),
-                     engine if workers is None else workers, f"chunk {name}".strip(), upstream=("ingest",))
+                     engine, f"chunk {name}".strip(), upstream=("ingest",))

@@ -156,9 +156,8 @@ def ids_shard(root: Path, shard: int, cfg: IDSConfig) -> tuple[dict[str, list[Fi
     return {table: w.records}, counts
 
 
-def run_build_ids(root: Path, cfg: IDSConfig, engine: EngineLike = None,
-        *, workers: int | None = None) -> StageResult:
-    """``workers`` is a shorthand for a local engine with that many processes. Writes the samples
-    config :meth:`IDSConfig.config_name` (``ids`` by default)."""
-    return run_stage(root, cfg.config_name(), cfg, ids_shard, engine if workers is None else workers, "build-ids",
+def run_build_ids(root: Path, cfg: IDSConfig, engine: EngineLike = None) -> StageResult:
+    """Build IDS triplets on ``engine``; writes the samples config :meth:`IDSConfig.config_name`
+    (``ids`` by default)."""
+    return run_stage(root, cfg.config_name(), cfg, ids_shard, engine, "build-ids",
                      upstream=("ingest", layout.chunk_stage(cfg.chunking)))

@@ -24,7 +24,7 @@ from typing import Any
 
 from navida_data.errors import ConfigError, DatasetError, InputError, NavidaError, TooManyRejects
 from navida_data.sources.base import Episode, Loaded, Source, TaskSize, single_threaded_cv2
-from navida_data.stages.engine import Engine, EngineConfig, default_workers, make_engine, tracked
+from navida_data.stages.engine import Engine, EngineConfig, make_engine, tracked
 from navida_data.storage import layout
 from navida_data.storage.dataset_dir import writing
 from navida_data.storage.manifest import load_manifest, save_manifest
@@ -57,10 +57,9 @@ PLAN_FILE = "plan.json"
 @dataclass(frozen=True)
 class IngestConfig:
     """strict: fail at the first bad episode; max_reject_fraction: fail when more episodes than
-    this are rejected; max_episodes and writer: shard sizes. workers: a shorthand for a local
-    engine of that many processes, used only when ``run_ingest`` is given no engine."""
+    this are rejected; max_episodes and writer: shard sizes. Where the shard jobs run is not
+    part of the config: every stage takes an engine (see :func:`navida_data.stages.engine.make_engine`)."""
 
-    workers: int = 0
     strict: bool = False
     max_reject_fraction: float = 0.01
     max_episodes: int = DEFAULT_SHARD_EPISODES
@@ -71,9 +70,6 @@ class IngestConfig:
             raise ConfigError(f"--max-reject-fraction must be in [0, 1], got {self.max_reject_fraction}")
         if self.max_episodes < 1:
             raise ConfigError(f"max_episodes must be >= 1, got {self.max_episodes}")
-
-    def resolved_workers(self) -> int:
-        return self.workers if self.workers > 0 else default_workers()
 
 
 @dataclass
@@ -297,7 +293,7 @@ def _check_same_input(root: Path, m: Manifest, identity: dict[str, Any], key: st
 
 def run_ingest(source: Source, root: Path, cfg: IngestConfig, overwrite: bool = False,
                engine: Engine | EngineConfig | int | None = None) -> IngestResult:
-    """Ingest ``source`` into ``root`` on ``engine`` (default: local, ``cfg.workers``); resumes an
+    """Ingest ``source`` into ``root`` on ``engine`` (default: local, one process per core); resumes an
     interrupted ingest of the same input and config.
 
     ``root`` must be new, empty or a dataset; the whole ingest holds the dataset's writer lock (see
@@ -332,7 +328,7 @@ def _ingest_locked(source: Source, root: Path, cfg: IngestConfig,
         if rec is not None:
             records[k] = rec
     resumed = len(records)
-    eng = make_engine(engine if engine is not None else cfg.workers)
+    eng = make_engine(engine)
     _run(eng, [job(k) for k in range(len(plan)) if k not in records], records, f"ingest {source.name}")
     # a trajectory id that an earlier shard holds is a duplicate: its shard is rewritten without it
     # (rare; the same result as a single pass in input order)

@@ -336,12 +336,11 @@ def load_pipeline(path: Path) -> Pipeline:
         if model is not None and name in doc:
             secs[name] = _validate(model, doc[name], path, name)
     engine = _build(EngineConfig, secs.get("engine"), path, "engine")
-    workers = engine.workers
     shards = ing.shards.given() if ing.shards is not None else {}
     max_episodes = shards.pop("max_episodes", None)
     writer = _build(WriterConfig, None, path, "ingest.shards", **shards)
     icfg = {k: v for k, v in ing.given().items() if k in ("strict", "max_reject_fraction")}
-    ingest = _build(IngestConfig, None, path, "ingest", workers=workers, writer=writer, **icfg,
+    ingest = _build(IngestConfig, None, path, "ingest", writer=writer, **icfg,
                     **({"max_episodes": max_episodes} if max_episodes is not None else {}))
     common = set(IngestSection.model_fields) - {"source"}
     spec = {k: v for k, v in ing.given().items() if k not in common}

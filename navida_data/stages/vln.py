@@ -97,8 +97,7 @@ def vln_shard(root: Path, shard: int, cfg: VLNConfig) -> tuple[dict[str, list[Fi
     return {table: w.records}, {"samples": n, "episodes_without_instructions": no_instruction}
 
 
-def run_build_vln(root: Path, cfg: VLNConfig, engine: EngineLike = None,
-        *, workers: int | None = None) -> StageResult:
-    """``workers`` is a shorthand for a local engine with that many processes."""
-    return run_stage(root, cfg.config_name(), cfg, vln_shard, engine if workers is None else workers, "build-vln",
+def run_build_vln(root: Path, cfg: VLNConfig, engine: EngineLike = None) -> StageResult:
+    """Build chunked VLN samples on ``engine``; writes the samples config :meth:`VLNConfig.config_name`."""
+    return run_stage(root, cfg.config_name(), cfg, vln_shard, engine, "build-vln",
                      upstream=("ingest", layout.chunk_stage(cfg.chunking)))

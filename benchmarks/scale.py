@@ -317,24 +317,60 @@ def bench_ray(ctx: Context) -> list[Result]:
                    note=f"Ray time includes starting a local Ray; manifests identical: {same}")]
 
 
-def bench_hpac(ctx: Context) -> list[Result]:
-    """5: atomic actions chunked per second on one core, generator set-up included."""
-    from navida_data.hpac import HPACConfig, chunk_episode
+def _hpac_shard(actions: list[list[int]], episodes: int) -> pa.Table:
+    """A trajectories shard of the NaVIDA layout (one instruction per row) in memory."""
+    from navida_data.schemas import get_schema
 
-    actions = _gt_actions()
-    repeat = 3 if ctx.quick else 20
-    cfg = HPACConfig()
-    n = 0
-    t = time.perf_counter()
-    for r in range(repeat):
-        for i, a in enumerate(actions):
-            chunk_episode(a, f"ep{i}-{r}", "ids", cfg)
-            n += len(a)
-    rate = n / (time.perf_counter() - t)
-    ctx.cache["hpac_rate"] = rate
-    return [Result("5. HPAC, 1 core", rate, "actions/s", "goal", 5e6, rate / 5e6, ">= 5M/s", rate >= 5e6,
-                   note=f"{n} atomic actions of the R2R-CE val_seen gt, {repeat} passes, one chunk_episode "
-                        "per episode")]
+    schema = get_schema("trajectories")
+    rows = [{"episode_id": f"ep{i:05d}", "source_episode_ids": [f"ep{i:05d}"],
+             "instructions": [{"text": f"walk down the hall and stop at door {i}", "language": "en",
+                               "instruction_id": f"ep{i:05d}", "source_episode_id": f"ep{i:05d}",
+                               "instruction_index": 0}],
+             "actions": actions[i % len(actions)]} for i in range(episodes)]
+    cols = ["episode_id", "source_episode_ids", "instructions", "actions"]
+    return pa.Table.from_pylist(rows, schema=pa.schema([schema.field(c) for c in cols]))
+
+
+def bench_hpac(ctx: Context) -> list[Result]:
+    """5: atomic actions chunked per second on one core, generator set-up included, the way the
+    chunk stage does it: a shard's trajectories table in, its chunks table out (seeds, draws, HPAC
+    and the Arrow columns, VLN and IDS), Parquet I/O excluded. Peer: the per-record path the stage
+    used before (a numpy PCG64 generator per record, the walk, row dicts, ``to_table``)."""
+    from navida_data.chunking import chunk_rows, chunk_table
+    from navida_data.hpac import HPACConfig
+    from navida_data.ingest import DEFAULT_SHARD_EPISODES
+    from navida_data.schemas import to_table
+
+    shard = _hpac_shard(_gt_actions(), DEFAULT_SHARD_EPISODES)
+    repeat = 5 if ctx.quick else 30
+
+    def rate(fn: Any, passes: int) -> float:
+        n = 0
+        t = time.process_time()
+        for seed in range(passes):
+            n += fn(HPACConfig(seed=seed))
+        return n / (time.process_time() - t)
+
+    def stage(cfg: HPACConfig) -> int:
+        return int(chunk_table(shard, cfg)["num_actions"].to_numpy().sum())
+
+    def before(cfg: HPACConfig) -> int:
+        rows = [c for r in shard.to_pylist() for c in chunk_rows(r, HPACConfig(seed=cfg.seed, generator="pcg64"))]
+        to_table(rows, "chunks")
+        return sum(r["num_actions"] for r in rows)
+
+    stage(HPACConfig())  # warm
+    fast = rate(stage, repeat)
+    old = rate(before, 1 if ctx.quick else 3)
+    ctx.cache["hpac_rate"] = fast
+    note = (f"a {DEFAULT_SHARD_EPISODES}-episode shard of R2R-CE val_seen gt action sequences ({shard.num_rows} rows, "
+            f"one record each, VLN + IDS), chunk_table {repeat} passes with seeds 0..{repeat - 1}; CPU time of "
+            "this one process")
+    return [Result("5. HPAC, 1 core (chunk stage)", fast, "actions/s", "goal", 5e6, fast / 5e6, ">= 5M/s",
+                   fast >= 5e6, note=note),
+            Result("5. HPAC vs the per-record path", fast, "actions/s", "per-record PCG64 + walk + dicts", old,
+                   fast / old, "", None, note="the peer is the stage's code before: chunk_rows with "
+                   "generator=pcg64 per row, then to_table")]
 
 
 def bench_extrapolation(ctx: Context) -> list[Result]:

@@ -170,6 +170,7 @@ class ChunkSection(Section):
     seed: int | None = None
     shared_chunking: bool | None = None
     ids_per: Literal["record", "trajectory"] | None = None
+    generator: Literal["splitmix64", "pcg64"] | None = None
 
 
 class IDSSection(Section):

@@ -1,14 +1,18 @@
 import shutil
 
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from navida_data import layout
-from navida_data.chunking import Record, chunk_rows, row_records, run_chunk
+from navida_data.chunking import Record, chunk_counts, chunk_rows, chunk_table, row_records, run_chunk
 from navida_data.errors import ConfigError
-from navida_data.hpac import HPACConfig, IdsPer, chunk_episode, record_key
+from navida_data.hpac import Generator, HPACConfig, IdsPer, chunk_episode, record_key
 from navida_data.manifest import load_manifest
-from navida_data.shards import shard_files
+from navida_data.schemas import get_schema, to_table
+from navida_data.shards import read_shard, shard_files
 from tests.test_ingest import tree
 
 
@@ -91,3 +95,60 @@ def test_interrupted_stage_resumes(synth_dataset, tmp_path):
     assert entry["resumed_shards"] == 1
     assert not list(d.rglob("*.tmp-*"))
     assert tree(d) == tree(synth_dataset)
+
+
+TRAJ_COLUMNS = ["episode_id", "source_episode_ids", "instructions", "actions"]
+rows_st = st.lists(st.tuples(
+    st.lists(st.tuples(st.sampled_from(["a", "b", "c"]), st.integers(0, 2)), max_size=3, unique=True),
+    st.lists(st.sampled_from([0, 1, 1, 2, 3]), max_size=30)), max_size=6)
+hpac_st = st.builds(HPACConfig, p=st.sampled_from([0.0, 0.7, 1.0]), n=st.integers(1, 4),
+                    max_units=st.integers(1, 3), seed=st.integers(0, 9), shared_chunking=st.booleans(),
+                    ids_per=st.sampled_from(list(IdsPer)), generator=st.sampled_from(list(Generator)))
+
+
+def _traj_table(spec):
+    rows = [_row([_ins(s, j) for s, j in ins], actions, eid=f"t{k}") if ins else
+            {"episode_id": f"t{k}", "source_episode_ids": [f"log{k}"], "instructions": [], "actions": actions}
+            for k, (ins, actions) in enumerate(spec)]
+    schema = get_schema("trajectories")
+    return pa.Table.from_pylist(rows, schema=pa.schema([schema.field(c) for c in TRAJ_COLUMNS])), rows
+
+
+@settings(max_examples=60, deadline=None)
+@given(rows_st, hpac_st)
+def test_chunk_table_equals_the_rows_chunked_one_by_one(spec, cfg):
+    table, rows = _traj_table(spec)
+    want = to_table([c for r in rows for c in chunk_rows(r, cfg)], "chunks")
+    got = chunk_table(table, cfg)
+    assert got.schema.equals(want.schema, check_metadata=True)
+    assert got.equals(want)
+    assert chunk_counts(got, len(rows))["records"] == sum(max(len(ins), 1) for ins, _ in spec)
+
+
+@settings(max_examples=30, deadline=None)
+@given(rows_st, hpac_st, st.data())
+def test_a_row_chunks_the_same_alone_or_in_any_shard(spec, cfg, data):
+    table, _ = _traj_table(spec)
+    whole = chunk_table(table, cfg).to_pylist()
+    order = data.draw(st.permutations(range(table.num_rows)))
+    shuffled = chunk_table(table.take(order) if order else table, cfg).to_pylist()
+    for k in range(table.num_rows):
+        alone = chunk_table(table.slice(k, 1), cfg).to_pylist()
+        assert alone == [c for c in whole if c["episode_id"] == f"t{k}"]
+        assert alone == [c for c in shuffled if c["episode_id"] == f"t{k}"]
+
+
+def test_the_generator_is_in_the_stage_key_so_a_resume_never_mixes(synth_dataset, tmp_path):
+    d = tmp_path / "d"
+    shutil.copytree(synth_dataset, d)
+    assert load_manifest(d)["stages"]["chunk"]["config"]["generator"] == "splitmix64"
+    before = [pq.read_table(p) for k in (0, 1) for p in shard_files(d, "chunks", k)]
+    entry = run_chunk(d, HPACConfig(generator="pcg64"), workers=1)
+    assert entry["resumed_shards"] == 0 and entry["config"]["generator"] == "pcg64"
+    old = [pq.read_table(p) for k in (0, 1) for p in shard_files(d, "chunks", k)]
+    assert [t.to_pylist() for t in old] != [t.to_pylist() for t in before]
+    rows = read_shard(d, "trajectories", 0, columns=TRAJ_COLUMNS).to_pylist()
+    assert old[0].to_pylist() == [c for r in rows for c in chunk_rows(r, HPACConfig(generator="pcg64"))]
+    assert "ids" not in load_manifest(d)["stages"]
+    assert run_chunk(d, HPACConfig(), workers=1)["resumed_shards"] == 0
+    assert tree(d / "chunks") == tree(synth_dataset / "chunks")

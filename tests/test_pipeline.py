@@ -17,7 +17,7 @@ def test_default_pipeline_loads():
 def test_unknown_keys_and_sources_are_named(tmp_path):
     p = tmp_path / "p.toml"
     p.write_text('[ingest]\nsource = "synthetic"\nepisodes = 3\n[chunk]\np = 0.7\nq = 1\n')
-    with pytest.raises(ConfigError, match=r"p.toml \[chunk\] q: unknown key \(allowed: ids_per, max_units, n, p, seed"):
+    with pytest.raises(ConfigError, match=r"p.toml \[chunk\] q: unknown key \(allowed: generator, ids_per, max_units, n, p, seed"):
         load_pipeline(p)
     p.write_text('[ingest]\nsource = "lidar"\n[chunk]\n')
     with pytest.raises(ConfigError, match="unknown source 'lidar'"):

@@ -10,7 +10,7 @@ import typer
 from navida_data.cli.options import DatasetDir, EmbedImages, EngineName, OutDir, Overwrite, Seed, Workers
 from navida_data.cli.render import console, stage_summary
 from navida_data.grammar import Style
-from navida_data.hpac import IdsPer
+from navida_data.hpac import Generator, IdsPer
 from navida_data.samples.variants import IdsVariant
 
 StyleOpt = Annotated[Style, typer.Option("--style", help="Text style of the targets.")]
@@ -29,6 +29,9 @@ def chunk(
         "NaVIDA's release) or once per trajectory (de-duplicated).")] = IdsPer.record,
     name: Annotated[str, typer.Option("--name", help="Write a named chunking (e.g. n1) beside the default one; "
                                       "build samples on it with --chunking NAME.")] = "",
+    generator: Annotated[Generator, typer.Option(
+        "--generator", help="How each record's draws are made from its seed: splitmix64 (counter-based, "
+        "vectorised per shard) or pcg64 (numpy's PCG64 per record, the earlier default).")] = Generator.splitmix64,
     workers: Workers = 0, engine: EngineName = "local",
 ) -> None:
     """HPAC-chunk every record (one instruction of one input episode), independently for VLN and IDS."""
@@ -37,7 +40,7 @@ def chunk(
     from navida_data.hpac import HPACConfig
 
     entry = run_chunk(dataset, HPACConfig(p=p, n=n, max_units=max_units, seed=seed,
-                                          shared_chunking=shared_chunking, ids_per=ids_per),
+                                          shared_chunking=shared_chunking, ids_per=ids_per, generator=generator),
                       EngineConfig(engine, workers), name=name)
     stage_summary(f"chunk {name} → {dataset}" if name else f"chunk → {dataset}", entry)
 

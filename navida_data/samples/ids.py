@@ -125,7 +125,7 @@ def ids_shard(root: Path, shard: int, cfg: IDSConfig) -> tuple[dict[str, list[Fi
     traj, by_ep = load_inputs(root, shard, "ids", layout.stage_tables(layout.chunk_stage(cfg.chunking))[0])
     hpac = None
     if cfg.variant == IdsVariant.noised:
-        hpac = HPACConfig(**load_manifest(root)["stages"][layout.chunk_stage(cfg.chunking)]["config"])
+        hpac = HPACConfig.from_stage_config(load_manifest(root)["stages"][layout.chunk_stage(cfg.chunking)]["config"])
     frames = ShardFrames(root, shard, None) if cfg.embed_images else None
     schema = "ids_embedded" if cfg.embed_images else "ids"
     n = dropped = other_source = too_few = 0

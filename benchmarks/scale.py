@@ -319,7 +319,7 @@ def bench_ray(ctx: Context) -> list[Result]:
 
 def _hpac_shard(actions: list[list[int]], episodes: int) -> pa.Table:
     """A trajectories shard of the NaVIDA layout (one instruction per row) in memory."""
-    from navida_data.schemas import get_schema
+    from navida_data.storage.schemas import get_schema
 
     schema = get_schema("trajectories")
     rows = [{"episode_id": f"ep{i:05d}", "source_episode_ids": [f"ep{i:05d}"],
@@ -336,10 +336,10 @@ def bench_hpac(ctx: Context) -> list[Result]:
     chunk stage does it: a shard's trajectories table in, its chunks table out (seeds, draws, HPAC
     and the Arrow columns, VLN and IDS), Parquet I/O excluded. Peer: the per-record path the stage
     used before (a numpy PCG64 generator per record, the walk, row dicts, ``to_table``)."""
-    from navida_data.chunking import chunk_rows, chunk_table
-    from navida_data.hpac import HPACConfig
-    from navida_data.ingest import DEFAULT_SHARD_EPISODES
-    from navida_data.schemas import to_table
+    from navida_data.core.hpac import HPACConfig
+    from navida_data.stages.chunk import chunk_rows, chunk_table
+    from navida_data.stages.ingest import DEFAULT_SHARD_EPISODES
+    from navida_data.storage.schemas import to_table
 
     shard = _hpac_shard(_gt_actions(), DEFAULT_SHARD_EPISODES)
     repeat = 5 if ctx.quick else 30

@@ -6,13 +6,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from navida_data import layout
-from navida_data.chunking import Record, chunk_counts, chunk_rows, chunk_table, row_records, run_chunk
+from navida_data.core.hpac import Generator, HPACConfig, IdsPer, chunk_episode, record_key
 from navida_data.errors import ConfigError
-from navida_data.hpac import Generator, HPACConfig, IdsPer, chunk_episode, record_key
-from navida_data.manifest import load_manifest
-from navida_data.schemas import get_schema, to_table
-from navida_data.shards import read_shard, shard_files
+from navida_data.stages.chunk import Record, chunk_counts, chunk_rows, chunk_table, row_records, run_chunk
+from navida_data.storage import layout
+from navida_data.storage.manifest import load_manifest
+from navida_data.storage.schemas import get_schema, to_table
+from navida_data.storage.shards import read_shard, shard_files
 from tests.test_ingest import tree
 
 

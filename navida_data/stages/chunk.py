@@ -7,7 +7,7 @@ stands for one or more records: VLN chunks are drawn per record, IDS chunks per 
 robot log) has one record per input episode, instruction index 0.
 
 A shard is chunked as columns (:func:`chunk_table`): the records' seeds, draws and HPAC run as
-numpy over the whole shard (:func:`navida_data.hpac.hpac_batch`) and the chunks become Arrow
+numpy over the whole shard (:func:`navida_data.core.hpac.hpac_batch`) and the chunks become Arrow
 arrays directly; :func:`chunk_rows` is the same result as row dicts, one trajectory row at a time.
 """
 
@@ -21,9 +21,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from navida_data import layout
-from navida_data.errors import ConfigError
-from navida_data.hpac import (
+from navida_data.core.hpac import (
     TASKS,
     Chunk,
     ChunkColumns,
@@ -35,9 +33,11 @@ from navida_data.hpac import (
     record_key,
     record_seeds,
 )
-from navida_data.schemas import CHUNK, SUB_ACTION, get_schema
-from navida_data.shards import FileRecord, ShardWriter, read_shard
-from navida_data.stage import EngineLike, run_stage
+from navida_data.errors import ConfigError
+from navida_data.stages.runner import EngineLike, run_stage
+from navida_data.storage import layout
+from navida_data.storage.schemas import CHUNK, SUB_ACTION, get_schema
+from navida_data.storage.shards import FileRecord, ShardWriter, read_shard
 
 
 class Record(NamedTuple):

@@ -44,9 +44,9 @@ from typing import Any
 
 import numpy as np
 
-from navida_data.actions import Action
+from navida_data.core.actions import Action
+from navida_data.core.grammar import SubAction
 from navida_data.errors import ConfigError
-from navida_data.grammar import SubAction
 
 TASKS = ("vln", "ids")
 GOLDEN = np.uint64(0x9E3779B97F4A7C15)

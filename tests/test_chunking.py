@@ -143,12 +143,12 @@ def test_the_generator_is_in_the_stage_key_so_a_resume_never_mixes(synth_dataset
     shutil.copytree(synth_dataset, d)
     assert load_manifest(d)["stages"]["chunk"]["config"]["generator"] == "splitmix64"
     before = [pq.read_table(p) for k in (0, 1) for p in shard_files(d, "chunks", k)]
-    entry = run_chunk(d, HPACConfig(generator="pcg64"), workers=1)
+    entry = run_chunk(d, HPACConfig(generator="pcg64"), engine=1)
     assert entry["resumed_shards"] == 0 and entry["config"]["generator"] == "pcg64"
     old = [pq.read_table(p) for k in (0, 1) for p in shard_files(d, "chunks", k)]
     assert [t.to_pylist() for t in old] != [t.to_pylist() for t in before]
     rows = read_shard(d, "trajectories", 0, columns=TRAJ_COLUMNS).to_pylist()
     assert old[0].to_pylist() == [c for r in rows for c in chunk_rows(r, HPACConfig(generator="pcg64"))]
     assert "ids" not in load_manifest(d)["stages"]
-    assert run_chunk(d, HPACConfig(), workers=1)["resumed_shards"] == 0
+    assert run_chunk(d, HPACConfig(), engine=1)["resumed_shards"] == 0
     assert tree(d / "chunks") == tree(synth_dataset / "chunks")

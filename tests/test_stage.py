@@ -1,61 +1,56 @@
 """Resume: a real ``navida-data build`` process SIGKILLed at points spread over every stage (ingest
-included), before and after atomic renames, on one and two workers, resumes to the same bytes as an
-uninterrupted build; no partial file is ever visible under its final name; no temporary file is left."""
+included), before and after atomic renames, in the main process and in workers, on the local
+engine (1 and 2 workers) and on Ray, resumes to the same bytes as an uninterrupted build; no
+partial file is ever visible under its final name; no temporary file is left; no process of a
+killed run outlives it.
+
+Kill points are injected by ``tests/kill_hook/sitecustomize.py`` into every process of the run
+(main, pool workers, Ray workers). A point is "the K-th commit of a file matching PATTERN in this
+run", counted over all processes; commits racing after it are killed too, so a run records at most
+K shards of the stage it is killed in, whatever order its workers run in, and every later point
+of that stage still has shards left to reach (the points' K per stage sum to fewer than its 4
+shards). The test asserts that each point fired.
+"""
+
+from __future__ import annotations
 
 import json
 import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
 
+from navida_data import shards
 from tests.fixtures import navida_line, write_navida
 
-# the CLI's entry point, with shards._commit (every atomic rename goes through it) wrapped so the
-# process SIGKILLs its main process (and itself, when it is a pool worker) at the named commit
-WRAPPER = r"""
-import os, re, signal, sys
-import navida_data.shards as shards
+REPO = Path(__file__).resolve().parents[1]
+HOOK = Path(__file__).resolve().parent / "kill_hook"
 
-MAIN = os.getpid()
-pattern, when = os.environ["NAVIDA_TEST_KILL_AT"].split("|")
-orig = shards._commit
-
-def kill():
-    os.kill(MAIN, signal.SIGKILL)
-    os.kill(os.getpid(), signal.SIGKILL)
-
-def commit(tmp, path):
-    hit = re.search(pattern, str(path)) is not None
-    if hit and when == "before":
-        kill()
-    orig(tmp, path)
-    if hit and when == "after":
-        kill()
-
-shards._commit = commit
-from navida_data.cli.main import main
-sys.argv = ["navida-data", *sys.argv[1:]]
-main()
-"""
-
-# (file pattern, before/after its rename, workers): >= 2 points in each stage. Each run resumes what
-# the runs before it left; a two-worker run (shards in parallel) is followed by a point in a later
-# stage, so every point is reached whatever order the workers finished in.
+# (file pattern, K, when, workers): the K-th commit of a matching file in the run is the kill point;
+# "before"/"after" its rename kill the main process and the committing process, "main" (Ray) kills only
+# the main process after the rename. >= 2 points in each stage, 4 of them in worker processes.
 POINTS = [
-    (r"/frames/shard-00000-000\.parquet$", "before", 1),
-    (r"/_progress/ingest/shard-00001\.json$", "after", 1),
-    (r"/trajectories/shard-00002-000\.parquet$", "after", 1),
-    (r"/rejects\.jsonl$", "after", 1),
-    (r"/chunks/shard-00001-000\.parquet$", "before", 1),
-    (r"/_progress/chunk/shard-00002\.json$", "after", 2),
-    (r"/ids/shard-00000-000\.parquet$", "after", 1),
-    (r"/_progress/ids/shard-00002\.json$", "before", 2),
-    (r"/vln/shard-00001-000\.parquet$", "before", 1),
-    (r"/vln/shard-00002-000\.parquet$", "after", 2),
+    (r"/frames/", 1, "before", 1),
+    (r"/_progress/ingest/", 2, "after", 2),
+    (r"/trajectories/", 1, "after", 1),
+    (r"/rejects\.jsonl$", 1, "after", 1),
+    (r"/chunks/", 2, "before", 2),
+    (r"/manifest\.json$", 2, "after", 1),  # ingest's, then chunk's: killed between two stages
+    (r"/ids/", 1, "after", 2),
+    (r"/_progress/ids/", 2, "before", 1),
+    (r"/vln/", 1, "before", 1),
+    (r"/_progress/vln/", 1, "after", 2),
+]
+RAY_POINTS = [
+    (r"/rejects\.jsonl$", 1, "before", 2),  # the driver, once every ingest task is done
+    (r"/chunks/", 2, "before", 2),  # a Ray worker (a task racing it is killed at its commit)
+    (r"/_progress/ids/", 1, "main", 2),  # a worker kills only the driver; Ray must stop the rest
+    (r"/vln/", 2, "after", 2),
 ]
 
 
@@ -70,13 +65,52 @@ def _pipeline(tmp: Path) -> Path:
     return p
 
 
-def _run(pipeline: Path, out: Path, workers: int, kill: str | None) -> subprocess.CompletedProcess[str]:
-    env = {**os.environ, "NAVIDA_NO_PROGRESS": "1", "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
-    if kill:
-        env["NAVIDA_TEST_KILL_AT"] = kill
-    args = ["-c", WRAPPER] if kill else ["-m", "navida_data"]
-    return subprocess.run([sys.executable, *args, "build", str(pipeline), "--out", str(out), "--workers",
-                           str(workers)], capture_output=True, text=True, timeout=300, env=env)
+def _run_processes(main: int) -> list[str]:
+    """Live processes started by the run whose main process is ``main`` (they inherit its marker)."""
+    mark = f"NAVIDA_TEST_KILL_MAIN={main}\0".encode()
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                env = Path(f"/proc/{d}/environ").read_bytes()
+                cmd = Path(f"/proc/{d}/cmdline").read_bytes()
+            except OSError:
+                continue
+            if mark in env:
+                out.append(d + " " + cmd.replace(b"\0", b" ").decode(errors="replace").strip())
+    return out
+
+
+def _run(tmp: Path, pipeline: Path, out: Path, workers: int, point: tuple[str, int, str, int] | None = None,
+         engine: str = "local") -> tuple[int, str, list[str]]:
+    """One build (killed at ``point``): its exit status, output, and the kill log."""
+    kills = tmp / f"kill-{time.monotonic_ns()}"
+    kills.mkdir()
+    env = {**os.environ, "NAVIDA_NO_PROGRESS": "1", "PYTHONPATH": os.pathsep.join([str(HOOK), str(REPO)])}
+    env.pop("NAVIDA_TEST_KILL_MAIN", None)
+    if point:
+        pattern, k, when, _ = point
+        env["NAVIDA_TEST_KILL"] = f"{shards.__name__}|{pattern}|{k}|{when}|{kills}"
+    log = kills / "output"
+    with open(log, "w") as f:
+        p = subprocess.Popen([sys.executable, "-m", "navida_data", "build", str(pipeline), "--out", str(out),
+                              "--workers", str(workers), "--engine", engine],
+                             stdout=f, stderr=subprocess.STDOUT, env=env, cwd=tmp)
+        try:
+            rc = p.wait(timeout=300)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            raise
+    # nothing of a killed run may go on writing: pool workers die with the main process, Ray stops the
+    # driver's workers, raylet and GCS (fate sharing); give them a few seconds
+    deadline = time.monotonic() + 20
+    while (left := _run_processes(p.pid)) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    for line in left:
+        os.kill(int(line.split()[0]), signal.SIGKILL)
+    assert not left, f"processes outlived the killed build: {left}"
+    claims = (kills / "log").read_text().splitlines() if (kills / "log").exists() else []
+    return rc, log.read_text(), claims
 
 
 def _tree(root: Path) -> dict[str, bytes]:
@@ -98,22 +132,34 @@ def _no_partial_file(root: Path) -> None:
                 json.loads(line)
 
 
-@pytest.mark.timeout(600)
-def test_build_killed_at_ten_points_over_every_stage_resumes_to_identical_bytes(tmp_path):
-    pipeline = _pipeline(tmp_path)
-    ref = tmp_path / "ref"
-    r = _run(pipeline, ref, 2, None)
-    assert r.returncode == 0, r.stderr
+def _kill_and_resume(tmp: Path, points: list[tuple[str, int, str, int]], engine: str) -> None:
+    pipeline = _pipeline(tmp)
+    ref = tmp / "ref"  # an uninterrupted build on the local engine: every engine gives the same bytes
+    rc, output, _ = _run(tmp, pipeline, ref, 2)
+    assert rc == 0, output
     want = _tree(ref)
     assert {k.split("/")[0] for k in want} >= {"trajectories", "frames", "chunks", "ids", "vln", "rejects.jsonl"}
-    out = tmp_path / "out"
-    for pattern, when, workers in POINTS:  # each run resumes what the runs before it left
-        r = _run(pipeline, out, workers, f"{pattern}|{when}")
-        assert r.returncode == -signal.SIGKILL, (pattern, r.returncode, r.stderr)
+    out = tmp / "out"
+    for point in points:  # each run resumes what the runs before it left
+        rc, output, claims = _run(tmp, pipeline, out, point[3], point, engine)
+        assert rc == -signal.SIGKILL, (point, rc, claims, output[-3000:])
+        assert any(c.startswith("kill ") for c in claims), (point, claims)
         _no_partial_file(out)
-        if when == "before":
-            assert any(".tmp-" in p.name for p in out.rglob("*")), f"no temporary file at {pattern}"
-    r = _run(pipeline, out, 1, None)
-    assert r.returncode == 0, r.stderr
+        if point[2] == "before":
+            assert any(".tmp-" in p.name for p in out.rglob("*")), f"no temporary file at {point}"
+    rc, output, _ = _run(tmp, pipeline, out, 2, None, engine)
+    assert rc == 0, output
     assert not [p for p in out.rglob("*") if ".tmp-" in p.name]
     assert _tree(out) == want
+
+
+@pytest.mark.timeout(600)
+def test_build_killed_at_ten_points_over_every_stage_resumes_to_identical_bytes(tmp_path):
+    _kill_and_resume(tmp_path, POINTS, "local")
+
+
+@pytest.mark.ray
+@pytest.mark.timeout(600)
+def test_ray_build_killed_in_driver_and_workers_resumes_to_identical_bytes(tmp_path):
+    pytest.importorskip("ray", reason="Ray is not installed (pip install 'navida-data[ray]')")
+    _kill_and_resume(tmp_path, RAY_POINTS, "ray")

@@ -25,7 +25,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from navida_data import shards
+from navida_data.storage import shards
 from tests.fixtures import navida_line, write_navida
 
 REPO = Path(__file__).resolve().parents[1]

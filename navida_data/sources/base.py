@@ -8,7 +8,7 @@ A source may also return a bare :class:`Episode` or raise an ``InputError`` for 
 episode. An *input episode* is one annotation record of the source (a JSONL line, a StreamVLN
 entry, a VLN-CE episode); records that share a trajectory become one row with several
 instructions, so frames are stored once; chunks and samples are still made per record (see
-:mod:`navida_data.chunking`).
+:mod:`navida_data.stages.chunk`).
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 
 from navida_data.errors import InputError
+from navida_data.storage.model import TrajectoryRow
 
 
 @dataclass(frozen=True)
@@ -40,7 +41,7 @@ class Frame:
 class Episode:
     """One trajectory row (schema ``trajectories``) and its frames in step order."""
 
-    row: dict[str, Any]
+    row: TrajectoryRow
     frames: list[Frame] = field(default_factory=list)
     origin: str = ""
     """The input file the episode came from (named in errors)."""

@@ -24,11 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from navida_data.actions import Action, Pose, Units, heading, wrap_angle
+from navida_data.core.actions import Action, Pose, Units, heading, wrap_angle
 from navida_data.errors import DatasetError
-from navida_data.manifest import load_manifest, shard_ids
-from navida_data.shards import read_shard
 from navida_data.sources.synthetic import load_scene
+from navida_data.storage.manifest import load_manifest, shard_ids
+from navida_data.storage.shards import read_shard
 from navida_data.train.metrics import EpisodeMetrics, dedup, episode_metrics
 from navida_data.world.floorplan import CELL_M
 from navida_data.world.planner import geodesic
@@ -61,7 +61,7 @@ class NavEpisode:
 def iter_episodes(root: Path, split: str) -> Iterator[NavEpisode]:
     """Every (trajectory, instruction) of ``split`` in the dataset, in shard order."""
     m = load_manifest(root)
-    if "ingest" not in m.get("stages", {}):
+    if "ingest" not in m["stages"]:
         raise DatasetError(f"{root}: no ingest stage in the manifest; build the dataset first")
     cols = ["episode_id", "split", "scene_id", "instructions", "actions", "poses", "forward_m", "turn_deg", "info"]
     found = False

@@ -1,0 +1,164 @@
+"""IDS triplets: (frame t, frame t + k, chunk text), one per chunk, ``stop``-only chunks dropped.
+
+As in NaVIDA's release, every record (one instruction of one input episode) is chunked with its own
+draws and gives its own triplets, so three instructions over one path give three sets. With
+``ids_per = trajectory`` at the chunk stage a trajectory row has one IDS chunking and gives its
+triplets once, however many records share it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from navida_data.core.actions import Action, Units
+from navida_data.core.hpac import HPACConfig, chunk_episode, episode_rng, record_key
+from navida_data.core.prompts import IDS_PROMPT, SYSTEM_PROMPT
+from navida_data.core.variants import LETTERS, IdsVariant, mcq_options, mcq_prompt, noise_actions
+from navida_data.errors import ConfigError
+from navida_data.reader import ShardFrames
+from navida_data.stages.chunk import chunk_to_dict
+from navida_data.stages.runner import EngineLike, run_stage
+from navida_data.stages.samples import SampleConfig, embed_images, load_inputs, target_fields
+from navida_data.storage import layout
+from navida_data.storage.manifest import load_manifest
+from navida_data.storage.model import StageResult
+from navida_data.storage.schemas import to_table
+from navida_data.storage.shards import FileRecord, ShardWriter
+
+
+@dataclass(frozen=True)
+class IDSConfig(SampleConfig):
+    """chunking: the named chunking to use ("" the default one); variant: plain (the release's),
+    mcq or noised (the paper's ablations, :mod:`navida_data.core.variants`); sources: make
+    triplets only from trajectories of these sources (a source matches its full name or its last
+    ``/`` part: ``r2r`` matches ``navida/r2r``; empty: all); seed: of the variant's draws.
+    Anything but the defaults writes its own samples config (:meth:`config_name`)."""
+
+    chunking: str = ""
+    variant: IdsVariant = IdsVariant.plain
+    sources: tuple[str, ...] = ()
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "variant", IdsVariant(self.variant))  # a pipeline file gives strings
+        object.__setattr__(self, "sources", tuple(self.sources))
+        for part in (self.chunking, *self.sources):
+            if part and not layout.NAME_RE.match(part):
+                raise ConfigError(f"{part!r} is not a valid chunking or source name (lower-case letters, digits, _)")
+
+    def config_name(self) -> str:
+        """``ids``, or e.g. ``ids_n1``, ``ids_mcq``, ``ids_noised``, ``ids_r2r_rxr``, ``ids_n1_mcq``."""
+        parts = ["ids", self.chunking, "" if self.variant == IdsVariant.plain else self.variant.value,
+                 *sorted(self.sources)]
+        return "_".join(p for p in parts if p)
+
+
+def source_matches(source: str, wanted: tuple[str, ...]) -> bool:
+    return not wanted or source in wanted or source.rsplit("/", 1)[-1] in wanted
+
+
+def is_stop_only(chunk: dict[str, Any]) -> bool:
+    subs = chunk["sub_actions"]
+    return len(subs) == 1 and subs[0]["action"] == Action.STOP
+
+
+def ids_samples(row: dict[str, Any], chunk_rows: list[dict[str, Any]], cfg: SampleConfig) -> list[dict[str, Any]]:
+    """The IDS samples of one trajectory row from its IDS chunk rows, one per record chunked (pure)."""
+    units = Units(row["forward_m"], row["turn_deg"])
+    eid = row["episode_id"]
+    out = []
+    for k, crow in enumerate(chunk_rows):
+        for c, chunk in enumerate(crow["chunks"]):
+            if is_stop_only(chunk):
+                continue
+            t, n = chunk["start_step"], chunk["num_atomic"]
+            out.append({
+                "sample_id": f"{eid}:ids:{k:02d}:{c:03d}", "episode_id": eid, "source": row["source"],
+                "split": row["split"], "chunk_index": c, "start_step": t,
+                "source_episode_id": crow["source_episode_id"], "instruction_index": crow["instruction_index"],
+                "goal_step": t + n, "num_atomic": n,
+                "system_prompt": SYSTEM_PROMPT, "prompt": IDS_PROMPT, **target_fields(chunk, units, cfg.style),
+                "forward_m": units.forward_m, "turn_deg": units.turn_deg,
+                "frames": [{"episode_id": eid, "step": t}, {"episode_id": eid, "step": t + n}],
+            })
+    return out
+
+
+def noised_chunk_rows(row: dict[str, Any], chunk_rows: list[dict[str, Any]], hpac: HPACConfig,
+                      seed: int) -> list[dict[str, Any]]:
+    """The IDS chunk rows re-drawn over noised actions: per record, its actions noised (seeded by
+    (seed, record)) and HPAC-chunked with the chunking's config and the record's own draws."""
+    out = []
+    for crow in chunk_rows:
+        key = record_key(crow["source_episode_id"], crow["instruction_index"])
+        noised = noise_actions(row["actions"], episode_rng(seed, "ids-noise", key))
+        chunks = chunk_episode(noised, key, "ids", hpac)
+        out.append({**crow, "chunks": [chunk_to_dict(c) for c in chunks]})
+    return out
+
+
+def mcq_samples(samples: list[dict[str, Any]], chunk_rows: list[dict[str, Any]], row: dict[str, Any],
+                cfg: IDSConfig) -> tuple[list[dict[str, Any]], int]:
+    """The MCQ form of one row's IDS samples, and how many had too few distinct distractors."""
+    units = Units(row["forward_m"], row["turn_deg"])
+    pools = {(c["source_episode_id"], c["instruction_index"]): [target_fields(ch, units, cfg.style)["target_text"]
+                                                                for ch in c["chunks"]] for c in chunk_rows}
+    out, short = [], 0
+    rngs: dict[tuple[str, int], np.random.Generator] = {}
+    for s in samples:
+        rec = (s["source_episode_id"], s["instruction_index"])
+        rng = rngs.setdefault(rec, episode_rng(cfg.seed, "ids-mcq", record_key(*rec)))
+        got = mcq_options(s["target_text"], pools[rec], rng)
+        if got is None:
+            short += 1
+            continue
+        options, pos = got
+        out.append({**s, "prompt": mcq_prompt(options), "target_text": LETTERS[pos]})
+    return out, short
+
+
+def ids_shard(root: Path, shard: int, cfg: IDSConfig) -> tuple[dict[str, list[FileRecord]], dict[str, int]]:
+    table = cfg.config_name()
+    traj, by_ep = load_inputs(root, shard, "ids", layout.stage_tables(layout.chunk_stage(cfg.chunking))[0])
+    hpac = None
+    if cfg.variant == IdsVariant.noised:
+        hpac = HPACConfig(**load_manifest(root)["stages"][layout.chunk_stage(cfg.chunking)]["config"])
+    frames = ShardFrames(root, shard, None) if cfg.embed_images else None
+    schema = "ids_embedded" if cfg.embed_images else "ids"
+    n = dropped = other_source = too_few = 0
+    with ShardWriter(root, table, shard, schema_name=schema) as w:
+        for row in traj:
+            if not source_matches(row["source"], cfg.sources):
+                other_source += 1
+                continue
+            crows = by_ep[row["episode_id"]]
+            if hpac is not None:
+                crows = noised_chunk_rows(row, crows, hpac, cfg.seed)
+            samples = ids_samples(row, crows, cfg)
+            dropped += sum(len(c["chunks"]) for c in crows) - len(samples)
+            if cfg.variant == IdsVariant.mcq:
+                samples, short = mcq_samples(samples, crows, row, cfg)
+                too_few += short
+            if frames is not None:
+                embed_images(samples, frames)
+            if samples:
+                w.write(to_table(samples, schema))
+            n += len(samples)
+    counts = {"samples": n, "dropped_stop_chunks": dropped, "trajectories": len(traj)}
+    if cfg.sources:
+        counts["trajectories_of_other_sources"] = other_source
+    if cfg.variant == IdsVariant.mcq:
+        counts["dropped_fewer_than_3_distractors"] = too_few
+    return {table: w.records}, counts
+
+
+def run_build_ids(root: Path, cfg: IDSConfig, engine: EngineLike = None,
+        *, workers: int | None = None) -> StageResult:
+    """``workers`` is a shorthand for a local engine with that many processes. Writes the samples
+    config :meth:`IDSConfig.config_name` (``ids`` by default)."""
+    return run_stage(root, cfg.config_name(), cfg, ids_shard, engine if workers is None else workers, "build-ids",
+                     upstream=("ingest", layout.chunk_stage(cfg.chunking)))

@@ -1,0 +1,406 @@
+"""The ingest stage: a source's episodes into episode-aligned trajectory and frame shards.
+
+Planning (in the main process, a pass over the annotations and the frame directories' listings)
+gives the tasks in input order; :func:`plan_shards` assigns them to shards, closing a shard at a
+task boundary once it holds ``max_episodes`` episodes, or, where the source knows its frame files
+before loading them, ``max_rows`` frames or ``max_bytes`` of frame files. Each shard is then one job
+on the engine, like every other stage: it loads its own episodes and writes its own trajectories
+and frames files and its progress record, so frame bytes never travel between processes and the
+shards are the same whatever the engine or the number of workers. Rejects and counts are reduced
+from the shards' records in shard order. An interrupted ingest resumes: a shard whose record
+matches is kept; a changed input, frame directory or config is refused, naming what changed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from collections.abc import Sequence
+from contextlib import closing
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from navida_data.errors import ConfigError, DatasetError, InputError, NavidaError, TooManyRejects
+from navida_data.sources.base import Episode, Loaded, Source, TaskSize, single_threaded_cv2
+from navida_data.stages.engine import Engine, EngineConfig, default_workers, make_engine, tracked
+from navida_data.storage import layout
+from navida_data.storage.dataset_dir import writing
+from navida_data.storage.manifest import load_manifest, save_manifest
+from navida_data.storage.model import IngestShardRecord, Manifest, RejectRecord, StageEntry, TrajectoryRow
+from navida_data.storage.schemas import to_table
+from navida_data.storage.shards import (
+    ShardWriter,
+    WriterConfig,
+    file_matches,
+    remove_shard_files,
+    remove_stale_tmp,
+    write_bytes_atomic,
+    write_json_atomic,
+)
+
+NOT_COUNTED_AS_REJECTS = frozenset({"filtered_language", "filtered_min_actions", "frames_not_released", "no_motion"})
+"""Reject kinds that are selections asked for (--languages, --min-actions), known properties of
+released data (a StreamVLN entry whose frame folder was never shipped) or not episodes at all (a
+robot log's stretch without motion), not bad input: they are listed
+in rejects.jsonl so every input episode is accounted for, but not held against
+--max-reject-fraction."""
+
+DEFAULT_SHARD_EPISODES = 1_000
+"""Episodes per shard at most by default: enough shards for every worker on inputs of a few
+thousand episodes, and bounded memory per job."""
+
+PLAN_FILE = "plan.json"
+
+
+@dataclass(frozen=True)
+class IngestConfig:
+    """strict: fail at the first bad episode; max_reject_fraction: fail when more episodes than
+    this are rejected; max_episodes and writer: shard sizes. workers: a shorthand for a local
+    engine of that many processes, used only when ``run_ingest`` is given no engine."""
+
+    workers: int = 0
+    strict: bool = False
+    max_reject_fraction: float = 0.01
+    max_episodes: int = DEFAULT_SHARD_EPISODES
+    writer: WriterConfig = field(default_factory=WriterConfig)
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.max_reject_fraction <= 1.0:
+            raise ConfigError(f"--max-reject-fraction must be in [0, 1], got {self.max_reject_fraction}")
+        if self.max_episodes < 1:
+            raise ConfigError(f"max_episodes must be >= 1, got {self.max_episodes}")
+
+    def resolved_workers(self) -> int:
+        return self.workers if self.workers > 0 else default_workers()
+
+
+@dataclass
+class IngestResult:
+    input_episodes: int
+    ingested: int
+    rejected: int
+    num_shards: int
+    frames: int
+    rejects: list[RejectRecord]
+    reason_counts: dict[str, int]
+    resumed_shards: int = 0
+    trajectories_without_frames: int = 0
+
+
+def plan_shards(sizes: Sequence[TaskSize], max_episodes: int, max_bytes: int | None = None,
+                max_frames: int | None = None) -> list[range]:
+    """Assign tasks (in input order) to shards: consecutive task ranges covering every task.
+
+    A shard closes before a task once it holds ``max_episodes`` episodes, or ``max_frames`` frames,
+    or ``max_bytes`` of frame files (the last two only count where a task's size is known), or when
+    the task is of another split than the shard's episodes (so each shard holds one split and the
+    card can map every split to its own files). A shard never closes before it holds an episode, so
+    rejects known at planning join the next episode's shard. No tasks give one empty shard.
+    """
+    if max_episodes < 1:
+        raise ValueError("max_episodes must be >= 1")
+    out: list[range] = []
+    start = episodes = frames = nbytes = 0
+    split: str | None = None
+    for i, s in enumerate(sizes):
+        full = (episodes >= max_episodes or (max_frames is not None and frames >= max_frames)
+                or (max_bytes is not None and nbytes >= max_bytes)
+                or (s.split is not None and split is not None and s.split != split))
+        if episodes and full and s.episodes:
+            out.append(range(start, i))
+            start, episodes, frames, nbytes, split = i, 0, 0, 0, None
+        episodes += s.episodes
+        frames += s.frames or 0
+        nbytes += s.bytes or 0
+        if s.episodes and s.split is not None:
+            split = s.split
+    out.append(range(start, len(sizes)))
+    return out
+
+
+def input_fingerprints(source: Source) -> dict[str, str]:
+    """The source's input files, and its frame directories' listings where it has them."""
+    frames = getattr(source, "frame_fingerprints", None)
+    return {**source.fingerprints(), **(frames() if frames is not None else {})}
+
+
+def _identity(source: Source, cfg: IngestConfig) -> dict[str, Any]:
+    return {"source": source.config(), "inputs": input_fingerprints(source), "writer": asdict(cfg.writer),
+            "max_episodes": cfg.max_episodes}
+
+
+def _key_of(identity: dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _key(source: Source, cfg: IngestConfig) -> str:
+    return _key_of(_identity(source, cfg))
+
+
+def changes(before: dict[str, Any], after: dict[str, Any]) -> list[str]:
+    """What differs between two ingest identities, one phrase per changed field."""
+    def flat(doc: Any, prefix: str) -> dict[str, Any]:
+        if isinstance(doc, dict) and doc:
+            return {k: v for key, val in doc.items()
+                    for k, v in flat(val, f"{prefix}.{key}" if prefix else key).items()}
+        return {prefix: doc}
+
+    a, b = flat(before, ""), flat(after, "")
+    out = []
+    for k in sorted(set(a) | set(b)):
+        if a.get(k) != b.get(k):
+            if k.startswith("inputs."):
+                what = "frame files: names, sizes or mtimes" if k == "inputs.frames" else "contents"
+                out.append(f"{k[len('inputs.'):]} changed ({what})")
+            else:
+                out.append(f"{k} {a.get(k)!r} -> {b.get(k)!r}")
+    return out or ["the ingest key changed"]
+
+
+def _load(source: Source, task: Any) -> Loaded:
+    try:
+        res = source.load(task)
+    except InputError as e:
+        return Loaded(None, [e], 1)
+    if isinstance(res, Episode):
+        return Loaded(res, [], len(res.row["source_episode_ids"]))
+    return res
+
+
+@dataclass(frozen=True)
+class _ShardJob:
+    """One ingest shard: tasks ``start .. start + len(tasks)`` of the plan, minus the trajectory ids
+    an earlier shard already holds (``exclude``: duplicates across shards)."""
+
+    root: Path
+    shard: int
+    start: int
+    tasks: tuple[Any, ...]
+    source: Source
+    key: str
+    strict: bool
+    row_group_bytes: int
+    exclude: tuple[str, ...] = ()
+
+
+def _frame_columns(ep: Episode) -> dict[str, list[Any]]:
+    fs = ep.frames
+    return {"episode_id": [ep.episode_id] * len(fs), "step": [f.step for f in fs], "image": [f.image for f in fs],
+            "format": [f.format for f in fs], "width": [f.width for f in fs], "height": [f.height for f in fs]}
+
+
+def _ingest_shard(job: _ShardJob) -> IngestShardRecord:
+    """Load the shard's episodes one at a time, stream their frames to the shard's frames file,
+    write its trajectories file, then its progress record."""
+    single_threaded_cv2()
+    root, source = job.root, job.source
+    for t in layout.STAGE_TABLES["ingest"]:  # parts an interrupted run left behind
+        remove_shard_files(root, t, job.shard)
+    frames = ShardWriter(root, "frames", job.shard, WriterConfig(
+        max_rows=2**62, max_bytes=2**62, row_group_bytes=job.row_group_bytes))
+    rows: list[TrajectoryRow] = []
+    rejects: list[RejectRecord] = []
+    loaded: list[str] = []
+    seen = set(job.exclude)
+    entries = input_entries = frame_rows = 0
+    try:
+        for i, task in enumerate(job.tasks):
+            n_input = job.start + i
+            res = _load(source, task)
+            ep = res.episode
+            errors = list(res.rejects)
+            if ep is not None:
+                loaded.append(ep.episode_id)
+                if ep.episode_id in seen:
+                    errors += [InputError(ep.origin or source.name, f"duplicate episode id {ep.episode_id!r}", sid,
+                                          kind="duplicate") for sid in ep.row["source_episode_ids"]]
+                    ep = None
+            kept = len(ep.row["source_episode_ids"]) if ep is not None else 0
+            if kept + len(errors) != res.entries:  # pragma: no cover - a source bug, never bad input
+                raise NavidaError(f"source {source.name} accounted for {kept} + {len(errors)} of {res.entries} "
+                                  f"input episodes in task {n_input}")
+            if errors and job.strict:
+                raise errors[0]
+            if ep is not None:
+                seen.add(ep.episode_id)
+                rows.append(ep.row)
+                if ep.frames:
+                    frames.write(to_table(_frame_columns(ep), "frames"))
+                    frame_rows += len(ep.frames)
+                entries += kept
+            rejects.extend(_reject_record(n_input, e) for e in errors)
+            input_entries += res.entries
+        frame_files = frames.close()
+    except BaseException:
+        frames.abort()
+        raise
+    with ShardWriter(root, "trajectories", job.shard, WriterConfig(max_rows=2**62, max_bytes=2**62)) as w:
+        w.write(to_table(rows, "trajectories"))
+    record: IngestShardRecord = {
+              "key": job.key, "shard": job.shard, "input_start": job.start, "input_end": job.start + len(job.tasks),
+              "episodes": [r["episode_id"] for r in rows], "loaded": loaded, "exclude": list(job.exclude),
+              "frames_rows": frame_rows, "entries": entries, "input_entries": input_entries, "rejects": rejects,
+              "frameless": sum(1 for r in rows if r["num_frames"] == 0),
+              "files": {"trajectories": [f.to_dict() for f in w.records],
+                        "frames": [f.to_dict() for f in frame_files]}}
+    write_json_atomic(layout.progress_path(root, "ingest", job.shard), record)
+    return record
+
+
+def _reject_record(input_index: int, e: InputError) -> RejectRecord:
+    return {"input_index": input_index, "episode_id": e.episode, "file": e.file, "line": e.line, "kind": e.kind,
+            "reason": e.reason}
+
+
+def _valid_record(root: Path, rec: IngestShardRecord, key: str) -> bool:
+    if rec.get("key") != key:
+        return False
+    return all(file_matches(root, f) for files in rec["files"].values() for f in files)
+
+
+def _kept_record(root: Path, key: str, shard: int, span: range) -> IngestShardRecord | None:
+    p = layout.progress_path(root, "ingest", shard)
+    try:
+        rec: IngestShardRecord = json.loads(p.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+    if not _valid_record(root, rec, key) or (rec.get("input_start"), rec.get("input_end")) != (span.start, span.stop):
+        return None
+    return rec
+
+
+def _check_same_input(root: Path, m: Manifest, identity: dict[str, Any], key: str) -> None:
+    """Refuse a dataset, finished or partial, made from another input, frame files or config."""
+    plan_path = root / layout.PROGRESS_DIR / "ingest" / PLAN_FILE
+    old = m["stages"].get("ingest")
+    if old and old.get("key") != key:
+        conf = old.get("config", {})
+        before = {"source": old.get("source", {}), "inputs": old.get("inputs", {}),
+                  "writer": conf.get("writer"), "max_episodes": conf.get("max_episodes")}
+        stages = [s for s in layout.STAGES if s in m["stages"]]
+        raise DatasetError(f"{root} holds a dataset ingested from another input or config "
+                           f"({'; '.join(changes(before, identity))}); replacing it removes its stages "
+                           f"{', '.join(stages)}: pass --overwrite to do that, or choose another --out")
+    if plan_path.exists():
+        try:
+            plan = json.loads(plan_path.read_text())
+        except json.JSONDecodeError:
+            plan = None
+        if isinstance(plan, dict) and plan.get("key") != key:
+            raise DatasetError(f"{root} holds a partial ingest of another input or config "
+                               f"({'; '.join(changes(plan.get('identity', {}), identity))}); resuming would mix "
+                               f"them: pass --overwrite to start over, or choose another --out")
+    write_json_atomic(plan_path, {"key": key, "identity": identity})
+
+
+def run_ingest(source: Source, root: Path, cfg: IngestConfig, overwrite: bool = False,
+               engine: Engine | EngineConfig | int | None = None) -> IngestResult:
+    """Ingest ``source`` into ``root`` on ``engine`` (default: local, ``cfg.workers``); resumes an
+    interrupted ingest of the same input and config.
+
+    ``root`` must be new, empty or a dataset; the whole ingest holds the dataset's writer lock (see
+    :mod:`navida_data.storage.dataset_dir`). ``overwrite`` replaces what the dataset owns.
+    """
+    with writing(root, overwrite):
+        return _ingest_locked(source, root, cfg, engine)
+
+
+def _ingest_locked(source: Source, root: Path, cfg: IngestConfig,
+                   engine: Engine | EngineConfig | int | None) -> IngestResult:
+    identity = _identity(source, cfg)
+    key = _key_of(identity)
+    m = load_manifest(root, required=False)
+    _check_same_input(root, m, identity, key)
+    remove_stale_tmp(root, layout.STAGE_TABLES["ingest"])
+    tasks = list(source.iter_tasks())
+    sizes_of = getattr(source, "task_sizes", None)
+    sizes: list[TaskSize] = sizes_of() if sizes_of is not None else [TaskSize() for _ in tasks]
+    plan = plan_shards(sizes, cfg.max_episodes, cfg.writer.max_bytes, cfg.writer.max_rows)
+    for stale in sorted((root / layout.PROGRESS_DIR / "ingest").glob("shard-*.json"))[len(plan):]:
+        stale.unlink()
+
+    def job(k: int, exclude: tuple[str, ...] = ()) -> _ShardJob:
+        span = plan[k]
+        return _ShardJob(root, k, span.start, tuple(tasks[span.start:span.stop]), source, key, cfg.strict,
+                         cfg.writer.row_group_bytes, exclude)
+
+    records: dict[int, IngestShardRecord] = {}
+    for k, span in enumerate(plan):
+        rec = _kept_record(root, key, k, span)
+        if rec is not None:
+            records[k] = rec
+    resumed = len(records)
+    eng = make_engine(engine if engine is not None else cfg.workers)
+    _run(eng, [job(k) for k in range(len(plan)) if k not in records], records, f"ingest {source.name}")
+    # a trajectory id that an earlier shard holds is a duplicate: its shard is rewritten without it
+    # (rare; the same result as a single pass in input order)
+    seen: set[str] = set()
+    redo = []
+    for k in range(len(plan)):
+        need = tuple(sorted(set(records[k]["loaded"]) & seen))
+        seen.update(records[k]["loaded"])
+        if need != tuple(records[k]["exclude"]):
+            redo.append(job(k, need))
+    _run(eng, redo, records, f"ingest {source.name} (duplicates)")
+    return _finish(root, source, cfg, key, [records[k] for k in range(len(plan))], m, resumed=resumed)
+
+
+def _run(engine: Engine, jobs: list[_ShardJob], records: dict[int, IngestShardRecord], desc: str) -> None:
+    if not jobs:
+        return
+    with closing(tracked(engine.map(_ingest_shard, jobs), desc, len(jobs))) as results:
+        for rec in results:
+            records[rec["shard"]] = rec
+
+
+def _finish(root: Path, source: Source, cfg: IngestConfig, key: str, records: list[IngestShardRecord],
+            m: Manifest, resumed: int) -> IngestResult:
+    rejects = [r for rec in records for r in rec["rejects"]]
+    write_bytes_atomic(root / layout.REJECTS, "".join(json.dumps(r, sort_keys=True) + "\n" for r in rejects).encode())
+    ingested = sum(r["entries"] for r in records)
+    n_input = sum(r["input_entries"] for r in records)
+    counted = [r for r in rejects if r["kind"] not in NOT_COUNTED_AS_REJECTS]
+    reasons: dict[str, int] = {}
+    for r in rejects:
+        reasons[r["kind"]] = reasons.get(r["kind"], 0) + 1
+    result = IngestResult(n_input, ingested, len(rejects), len(records),
+                          sum(r["frames_rows"] for r in records), rejects, reasons, resumed,
+                          sum(r.get("frameless", 0) for r in records))
+    if n_input != ingested + len(rejects):  # pragma: no cover - an internal invariant
+        raise NavidaError(f"ingest counts do not add up: {n_input} != {ingested} + {len(rejects)}")
+    absent = reasons.get("missing_frames", 0) + reasons.get("frames_not_released", 0)
+    frames_expected = bool(result.frames) or absent > 0
+    exceeded = n_input > 0 and len(counted) / n_input > cfg.max_reject_fraction
+    # stages built on this very ingest (same key) stay; anything else downstream is stale
+    kept = {s: st for s, st in m["stages"].items()
+            if s != "ingest" and st.get("upstream", {}).get("ingest") == key}
+    entry: StageEntry = {
+        "complete": not exceeded, "key": key, "source": source.config(), "inputs": input_fingerprints(source),
+        "config": {"max_episodes": cfg.max_episodes, "writer": asdict(cfg.writer),
+                   "max_reject_fraction": cfg.max_reject_fraction, "strict": cfg.strict},
+        "num_shards": len(records),
+        "counts": {"input_episodes": n_input, "ingested": ingested, "rejected": len(rejects),
+                   "trajectories": sum(len(r["episodes"]) for r in records),
+                   "annotated_with_frames": n_input - absent if frames_expected else 0,
+                   "frames": result.frames, "trajectories_without_frames": result.trajectories_without_frames,
+                   "rejects_by_kind": dict(sorted(reasons.items()))},
+        "files": {t: [f for rec in records for f in rec["files"][t]] for t in layout.STAGE_TABLES["ingest"]},
+    }
+    if exceeded:
+        entry["incomplete_reason"] = (f"{len(counted)} of {n_input} input episodes were rejected, more than "
+                                      f"--max-reject-fraction {cfg.max_reject_fraction:g} allows; reasons in "
+                                      f"{layout.REJECTS}")
+    m["stages"] = {**kept, "ingest": entry}
+    for stage in layout.DOWNSTREAM["ingest"]:
+        if stage in kept:
+            continue
+        for t in layout.STAGE_TABLES[stage]:
+            shutil.rmtree(root / t, ignore_errors=True)
+        shutil.rmtree(root / layout.PROGRESS_DIR / stage, ignore_errors=True)
+    save_manifest(root, m)
+    if exceeded:
+        raise TooManyRejects(len(counted), n_input, cfg.max_reject_fraction, str(root / layout.REJECTS))
+    return result
+

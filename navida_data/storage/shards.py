@@ -1,0 +1,259 @@
+"""Atomic Parquet shard writing and validated reading.
+
+A shard file is written under a temporary name, fsynced and renamed; a writer rolls over to a
+new part file by rows and by bytes. Encoded image bytes are stored uncompressed with PLAIN
+encoding (JPEG does not compress); every other column is zstd with dictionaries.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from navida_data.errors import DatasetError, SchemaError
+from navida_data.storage import layout
+from navida_data.storage.model import FileEntry
+from navida_data.storage.schemas import check_schema, get_schema
+
+IMAGE_COLUMNS = {"image", "images"}
+
+
+@dataclass(frozen=True)
+class WriterConfig:
+    """Shard sizes. max_rows / max_bytes roll a shard part over; row_group_bytes sizes row groups."""
+
+    max_rows: int = 1_000_000
+    max_bytes: int = 500 * 2**20
+    row_group_bytes: int = 100 * 2**20
+
+    def __post_init__(self) -> None:
+        if self.max_rows < 1 or self.max_bytes < 1 or self.row_group_bytes < 1:
+            raise ValueError("shard sizes must be positive")
+
+
+@dataclass(frozen=True)
+class FileRecord:
+    """One written file: its path relative to the dataset root, rows, bytes and sha256."""
+
+    path: str
+    rows: int
+    bytes: int
+    sha256: str
+
+    def to_dict(self) -> FileEntry:
+        return {"path": self.path, "rows": self.rows, "bytes": self.bytes, "sha256": self.sha256}
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def file_matches(root: Path, rec: FileEntry) -> bool:
+    """Whether the file a progress record lists (path, bytes, sha256) is on disk unchanged: what a
+    resume checks before keeping a shard (hashing is cheap next to rebuilding it)."""
+    p = root / rec["path"]
+    try:
+        if not p.is_file() or p.stat().st_size != rec["bytes"]:
+            return False
+        return sha256_file(p) == rec["sha256"]
+    except OSError:
+        return False
+
+
+def _tmp_name(path: Path) -> Path:
+    return path.with_name(f"{path.name}.tmp-{os.getpid()}")
+
+
+def _commit(tmp: Path, path: Path) -> None:
+    with open(tmp, "rb+") as f:
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    try:
+        fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    except OSError:  # pragma: no cover - directories cannot be fsynced on some filesystems
+        pass
+
+
+def write_bytes_atomic(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _tmp_name(path)
+    tmp.write_bytes(data)
+    _commit(tmp, path)
+
+
+def write_json_atomic(path: Path, obj: Any) -> None:
+    write_bytes_atomic(path, (json.dumps(obj, indent=2, sort_keys=True) + "\n").encode())
+
+
+def _parquet_options(schema: pa.Schema) -> dict[str, Any]:
+    image_paths = [f.name for f in schema if f.name in IMAGE_COLUMNS]
+    other = [f.name for f in schema if f.name not in IMAGE_COLUMNS]
+    opts: dict[str, Any] = {"compression": {c: "zstd" for c in other}, "use_dictionary": other,
+                            "write_statistics": other}
+    for c in image_paths:
+        opts["compression"][c] = "none"
+    if "image" in image_paths:
+        opts["column_encoding"] = {"image": "PLAIN"}
+    return opts
+
+
+class ShardWriter:
+    """Writes one shard of ``table`` as part files, each committed atomically on roll-over/close.
+
+    Use as a context manager; :attr:`records` lists the committed files. On an exception the
+    temporary file is removed and nothing is committed for the open part.
+    """
+
+    def __init__(self, root: Path, table: str, shard: int, cfg: WriterConfig = WriterConfig(),
+                 schema_name: str | None = None) -> None:
+        self.root, self.table, self.shard, self.cfg = root, table, shard, cfg
+        self.schema_name = schema_name or table
+        self.schema = get_schema(self.schema_name)
+        self.records: list[FileRecord] = []
+        self._part = 0
+        self._writer: pq.ParquetWriter | None = None
+        self._tmp: Path | None = None
+        self._buf: list[pa.Table] = []
+        self._buf_bytes = 0
+        self._part_rows = 0
+        self._part_bytes = 0
+        self._wrote_any = False
+
+    def __enter__(self) -> ShardWriter:
+        return self
+
+    def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+    def write(self, table: pa.Table) -> None:
+        """Append rows (already cast to the schema). Roll-over happens between writes."""
+        if not table.schema.equals(self.schema, check_metadata=False):
+            check_schema(table.schema, self.schema_name, f"writer for {self.table}")
+        if table.num_rows == 0:
+            return
+        if self._part_rows and (self._part_rows + table.num_rows > self.cfg.max_rows
+                                or self._part_bytes + table.nbytes > self.cfg.max_bytes):
+            self._finish_part()
+        self._buf.append(table)
+        self._buf_bytes += table.nbytes
+        self._part_rows += table.num_rows
+        self._part_bytes += table.nbytes
+        if self._buf_bytes >= self.cfg.row_group_bytes:
+            self._flush()
+
+    def _open(self) -> pq.ParquetWriter:
+        if self._writer is None:
+            path = layout.shard_path(self.root, self.table, self.shard, self._part)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._tmp = _tmp_name(path)
+            self._writer = pq.ParquetWriter(self._tmp, self.schema, **_parquet_options(self.schema))
+        return self._writer
+
+    def _flush(self) -> None:
+        if not self._buf:
+            return
+        t = pa.concat_tables(self._buf).combine_chunks()
+        self._open().write_table(t, row_group_size=max(t.num_rows, 1))
+        self._buf, self._buf_bytes = [], 0
+
+    def _finish_part(self) -> None:
+        self._flush()
+        w = self._open()  # an empty shard still gets a (zero-row) file
+        w.close()
+        path = layout.shard_path(self.root, self.table, self.shard, self._part)
+        assert self._tmp is not None
+        _commit(self._tmp, path)
+        self.records.append(FileRecord(str(path.relative_to(self.root)), self._part_rows,
+                                       path.stat().st_size, sha256_file(path)))
+        self._writer, self._tmp = None, None
+        self._part += 1
+        self._part_rows = self._part_bytes = 0
+
+    def close(self) -> list[FileRecord]:
+        if self._part_rows or not self.records:
+            self._finish_part()
+        return self.records
+
+    def abort(self) -> None:
+        if self._writer is not None:
+            self._writer.close()
+        if self._tmp is not None and self._tmp.exists():
+            self._tmp.unlink()
+        self._writer, self._tmp, self._buf = None, None, []
+
+
+def remove_shard_files(root: Path, table: str, shard: int) -> None:
+    """Delete every part of one shard of ``table`` (before a rewrite)."""
+    d = root / table
+    if d.exists():
+        for p in d.glob(f"shard-{shard:05d}-*.parquet*"):
+            p.unlink()
+
+
+def remove_stale_tmp(root: Path, tables: tuple[str, ...]) -> int:
+    """Delete temporary files an interrupted run left behind in ``tables``; returns how many."""
+    n = 0
+    for t in tables:
+        for p in (root / t).glob("*.tmp-*") if (root / t).exists() else ():
+            p.unlink()
+            n += 1
+    return n
+
+
+def shard_files(root: Path, table: str, shard: int) -> list[Path]:
+    return sorted((root / table).glob(f"shard-{shard:05d}-[0-9][0-9][0-9].parquet"))
+
+
+def read_table(path: Path, name: str, columns: list[str] | None = None) -> pa.Table:
+    """Read one Parquet file and validate it against schema ``name``."""
+    try:
+        pf = pq.ParquetFile(path)
+    except (OSError, pa.ArrowInvalid) as e:
+        raise DatasetError(f"{path}: cannot read Parquet file: {e}") from e
+    check_schema(pf.schema_arrow, name, str(path))
+    return pf.read(columns=columns)
+
+
+def read_shard(root: Path, table: str, shard: int, columns: list[str] | None = None,
+               schema_name: str | None = None) -> pa.Table:
+    """All parts of one shard of ``table``, validated, as one table."""
+    files = shard_files(root, table, shard)
+    if not files:
+        raise DatasetError(f"{root}: shard {shard} of table {table!r} is missing")
+    tables = [read_table(p, schema_name or table_schema_name(p), columns) for p in files]
+    return pa.concat_tables(tables) if len(tables) > 1 else tables[0]
+
+
+def table_schema_name(path: Path) -> str:
+    """The schema a written file declares (``ids`` or ``ids_embedded``, ...)."""
+    md = pq.read_schema(path).metadata or {}
+    if b"navida_data" not in md:
+        raise SchemaError(str(path), "not written by navida-data (no navida_data schema metadata)")
+    return str(json.loads(md[b"navida_data"])["table"])
+
+
+def iter_batches(path: Path, name: str, batch_rows: int = 4096,
+                 columns: list[str] | None = None) -> Iterator[pa.RecordBatch]:
+    """Stream one file in record batches after validating its schema."""
+    pf = pq.ParquetFile(path)
+    check_schema(pf.schema_arrow, name, str(path))
+    yield from pf.iter_batches(batch_size=batch_rows, columns=columns)

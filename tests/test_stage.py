@@ -132,13 +132,21 @@ def _no_partial_file(root: Path) -> None:
                 json.loads(line)
 
 
-def _kill_and_resume(tmp: Path, points: list[tuple[str, int, str, int]], engine: str) -> None:
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, bytes]]:
+    """The pipeline and its uninterrupted build on the local engine (every engine gives the same bytes)."""
+    tmp = tmp_path_factory.mktemp("resume")
     pipeline = _pipeline(tmp)
-    ref = tmp / "ref"  # an uninterrupted build on the local engine: every engine gives the same bytes
-    rc, output, _ = _run(tmp, pipeline, ref, 2)
+    rc, output, _ = _run(tmp, pipeline, tmp / "ref", 2)
     assert rc == 0, output
-    want = _tree(ref)
+    want = _tree(tmp / "ref")
     assert {k.split("/")[0] for k in want} >= {"trajectories", "frames", "chunks", "ids", "vln", "rejects.jsonl"}
+    return pipeline, want
+
+
+def _kill_and_resume(tmp: Path, reference: tuple[Path, dict[str, bytes]], points: list[tuple[str, int, str, int]],
+                     engine: str) -> None:
+    pipeline, want = reference
     out = tmp / "out"
     for point in points:  # each run resumes what the runs before it left
         rc, output, claims = _run(tmp, pipeline, out, point[3], point, engine)
@@ -154,12 +162,12 @@ def _kill_and_resume(tmp: Path, points: list[tuple[str, int, str, int]], engine:
 
 
 @pytest.mark.timeout(600)
-def test_build_killed_at_ten_points_over_every_stage_resumes_to_identical_bytes(tmp_path):
-    _kill_and_resume(tmp_path, POINTS, "local")
+def test_build_killed_at_ten_points_over_every_stage_resumes_to_identical_bytes(tmp_path, reference):
+    _kill_and_resume(tmp_path, reference, POINTS, "local")
 
 
 @pytest.mark.ray
 @pytest.mark.timeout(600)
-def test_ray_build_killed_in_driver_and_workers_resumes_to_identical_bytes(tmp_path):
+def test_ray_build_killed_in_driver_and_workers_resumes_to_identical_bytes(tmp_path, reference):
     pytest.importorskip("ray", reason="Ray is not installed (pip install 'navida-data[ray]')")
-    _kill_and_resume(tmp_path, RAY_POINTS, "ray")
+    _kill_and_resume(tmp_path, reference, RAY_POINTS, "ray")

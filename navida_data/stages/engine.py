@@ -20,6 +20,8 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
+import subprocess
+import sys
 import threading
 import time
 from collections import deque
@@ -163,6 +165,7 @@ class RayEngine:
                 ray.init(address=address, **kw)
             else:
                 ray.init(num_cpus=workers or None, **kw)
+                _start_reaper()
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.workers = min(workers, cpus) if workers > 0 else cpus
         self._call: Any = ray.remote(max_retries=max_retries)(_call)
@@ -194,6 +197,63 @@ class RayEngine:
 
 def _call(fn: Callable[[T], R], job: T) -> R:
     return fn(job)
+
+
+# Waits for the driver to exit (its stdin pipe closes, however the driver died), meanwhile noting
+# the local raylet's children (workers, and the node agents that a SIGKILLed driver leaves running
+# for about a minute while they try to report the raylet's death to the dead GCS); then SIGKILLs
+# those still alive (same pid and start time).
+_REAPER = r"""
+import os, select, sys
+raylet = int(sys.argv[1])
+def stat(pid):
+    try:
+        with open("/proc/%d/stat" % pid) as f:
+            rest = f.read().rsplit(")", 1)[1].split()
+        return int(rest[1]), rest[19]
+    except (OSError, IndexError, ValueError):
+        return None
+first = stat(raylet)
+seen = {raylet: first[1]} if first else {}
+while True:
+    st = stat(raylet)
+    if first and st and st[1] == first[1]:  # only while that raylet lives (its pid is not reused)
+        for d in os.listdir("/proc"):
+            if d.isdigit():
+                st = stat(int(d))
+                if st is not None and st[0] == raylet:
+                    seen.setdefault(int(d), st[1])
+    if select.select([0], [], [], 0.5)[0] and not os.read(0, 1):
+        break
+for pid, start in seen.items():
+    st = stat(pid)
+    if st is not None and st[1] == start:
+        try:
+            os.kill(pid, 9)
+        except OSError:
+            pass
+"""
+
+
+_reapers: list[subprocess.Popen[bytes]] = []  # held for the life of the process: the pipe closes at its exit
+
+
+def _start_reaper() -> None:
+    """For a local Ray this process started: a small process that stops the raylet's children when
+    this process exits, even by SIGKILL (Ray's own fate sharing stops the raylet and the GCS at
+    once, and its workers within about a second, but not its node agents). Linux only."""
+    if not os.path.isdir("/proc/self"):  # pragma: no cover - not Linux
+        return
+    try:
+        from ray._private import ray_constants, worker
+
+        node: Any = worker._global_node
+        raylet = node.all_processes[ray_constants.PROCESS_TYPE_RAYLET][0].process.pid
+    except (AttributeError, KeyError, IndexError):  # pragma: no cover - another Ray version
+        return
+    _reapers.append(subprocess.Popen([sys.executable, "-c", _REAPER, str(raylet)], stdin=subprocess.PIPE,
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                     start_new_session=True))
 
 
 def ordered_map(fn: Callable[[T], R], items: Iterable[T], workers: int = 1) -> Iterator[R]:

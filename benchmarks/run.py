@@ -26,7 +26,11 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+# `python benchmarks/run.py` puts this folder first on sys.path, where benchmarks/mcap.py would shadow the
+# mcap package that navida-data imports: the repository root takes its place
+_here = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _here]
+sys.path.insert(0, str(_here.parent))
 os.environ.setdefault("NAVIDA_NO_PROGRESS", "1")
 
 from benchmarks.common import Context, Result  # noqa: E402

@@ -153,7 +153,7 @@ def bench_ingest(ctx: Context) -> list[Result]:
                (frames / two.seconds) / (len(files) / copy_s) >= 0.5,
                note=f"{frames} frames, {mb:.0f} MB: ingest {mb / two.seconds:.1f} MB/s ({two.seconds:.1f} s), "
                     f"copy {mb / copy_s:.1f} MB/s ({copy_s:.1f} s); ingest includes process start-up and the "
-                    f"full JPEG decode check (--verify-images)"),
+                    f"JPEG decode check (--verify-images reduced, the default)"),
         Result(f"3a. ingest scaling {n} episodes", one.seconds / two.seconds, "x", "1 worker (s)", one.seconds,
                one.seconds / two.seconds, ">= 1.7x", one.seconds / two.seconds >= 1.7,
                note=f"1 worker {one.seconds:.1f} s, 2 workers {two.seconds:.1f} s"),

@@ -102,7 +102,7 @@ class IngestSection(Section):
 
 class ImageChecks(IngestSection):
     max_pixels: PosInt | None = None
-    verify_images: bool | None = None
+    verify_images: Literal["reduced", "full", "none"] | bool | None = None  # true: reduced, false: none
 
 
 class SyntheticIngest(IngestSection):

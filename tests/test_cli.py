@@ -145,3 +145,17 @@ def test_ingest_subcommands_share_the_common_options():
         assert {"--out", "--workers", "--shard-episodes", "--strict", "--max-reject-fraction",
                 "--overwrite"} <= opts, name
         assert ("--max-pixels" in opts) == (name != "synthetic"), name
+
+
+def test_verify_images_takes_a_mode(tmp_path):
+    from tests.fixtures import navida_line, write_navida
+
+    ann, images = write_navida(tmp_path / "n", [navida_line(1, "v", [1, 1, 0])], {"v": 3})
+    common = ["ingest", "navida", "--annotations", ann, "--images", images, "--workers", 1]
+    for args, mode in ((["--verify-images", "full"], "full"), (["--no-verify-images"], "none"), ([], "reduced")):
+        ok(*common, "--out", tmp_path / mode, *args)
+        assert json.loads((tmp_path / mode / "manifest.json").read_text())["stages"]["ingest"]["source"][
+            "verify_images"] == mode
+    res = runner.invoke(app, [str(a) for a in (*common, "--out", tmp_path / "x", "--verify-images", "fast")])
+    assert res.exit_code != 0  # a ConfigError: the CLI's main prints it as one line
+    assert "--verify-images (verify_images) must be one of reduced, full, none, got 'fast'" in str(res.exception)

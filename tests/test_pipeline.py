@@ -167,3 +167,26 @@ def test_registry_makes_every_known_source(tmp_path):
     assert isinstance(src, SyntheticSource) and src.cfg.episodes == 2
     with pytest.raises(ConfigError, match="here: unknown source 'lidar'"):
         registry.make("lidar", {}, "here")
+
+
+@pytest.mark.parametrize(("value", "mode"), [('"full"', "full"), ('"none"', "none"), ("true", "reduced"),
+                                             ("false", "none"), (None, "reduced")])
+def test_verify_images_key_chooses_the_decode(tmp_path, value, mode):
+    from tests.fixtures import navida_line, write_navida
+
+    ann, images = write_navida(tmp_path / "in", [navida_line(1, "v1", [1, 0])], {"v1": 2})
+    p = tmp_path / "p.toml"
+    key = f"verify_images = {value}\n" if value is not None else ""
+    p.write_text(f'[ingest]\nsource = "navida"\nannotations = "{ann}"\nimages = "{images}"\n{key}[chunk]\n')
+    assert load_pipeline(p).source.cfg.check.verify == mode  # type: ignore[attr-defined]
+
+
+def test_an_unknown_verify_mode_is_named(tmp_path):
+    from tests.fixtures import navida_line, write_navida
+
+    ann, images = write_navida(tmp_path / "in", [navida_line(1, "v1", [1, 0])], {"v1": 2})
+    p = tmp_path / "p.toml"
+    p.write_text(f'[ingest]\nsource = "navida"\nannotations = "{ann}"\nimages = "{images}"\n'
+                 'verify_images = "fast"\n[chunk]\n')
+    with pytest.raises(ConfigError, match="verify_images"):
+        load_pipeline(p)

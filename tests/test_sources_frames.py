@@ -110,3 +110,35 @@ def test_jpeg_with_bytes_after_its_end_marker_is_accepted_as_stored(tmp_path):
 
     frames = pq.read_table(shard_files(tmp_path / "out", "frames", 0)[0]).to_pylist()
     assert frames[2]["image"] == data
+
+
+def test_frame_files_that_are_symlinks_are_read_inside_the_root_and_refused_outside(tmp_path):
+    """Plain frame files are opened without following links; a linked one is resolved first."""
+    outside = tmp_path / "elsewhere.jpg"
+    outside.write_bytes(image(9))
+
+    def links(images):
+        (images / "v1" / "frame_1.jpg").unlink()
+        os.symlink("frame_0.jpg", images / "v1" / "frame_1.jpg")  # inside the root: read
+        (images / "v2" / "frame_2.jpg").unlink()
+        os.symlink(outside, images / "v2" / "frame_2.jpg")  # outside: refused
+    r = _ingest_navida(tmp_path, navida_line(2, "v2", A), mutate=links)
+    assert r["kind"] == "unsafe_path" and "outside the input root" in r["reason"], r
+    import pyarrow.parquet as pq
+
+    frames = pq.read_table(shard_files(tmp_path / "out", "frames", 0)[0]).to_pylist()
+    assert frames[1]["image"] == frames[0]["image"] == image(0)
+
+
+@pytest.mark.parametrize("verify", ["reduced", "full", "none"])
+def test_every_verify_mode_gives_the_same_shards_for_good_frames(tmp_path, verify):
+    from navida_data.sources.frames import FrameCheck
+
+    ann, images = write_navida(tmp_path / "in", [navida_line(1, "v1", A)], {"v1": 4})
+    out = tmp_path / verify
+    run_ingest(NavidaSource(NavidaConfig(ann, images, "r2r", FrameCheck(verify=verify))), out, LOOSE)
+    assert json.loads((out / "manifest.json").read_text())["stages"]["ingest"]["source"]["verify_images"] == verify
+    if verify != "reduced":
+        ref = tmp_path / "reduced"
+        run_ingest(NavidaSource(NavidaConfig(ann, images)), ref, LOOSE)
+        assert shard_files(out, "frames", 0)[0].read_bytes() == shard_files(ref, "frames", 0)[0].read_bytes()

@@ -30,15 +30,19 @@ from navida_data.cli.options import (
 from navida_data.cli.render import console, kv_table
 from navida_data.engine import Engine, EngineConfig
 from navida_data.ingest import DEFAULT_SHARD_EPISODES, IngestConfig, IngestResult, run_ingest
-from navida_data.sources.base import DEFAULT_MAX_PIXELS, Source
+from navida_data.sources.base import DEFAULT_MAX_PIXELS, DEFAULT_VERIFY, Source
 from navida_data.sources.frames import FrameCheck
 
 app = typer.Typer(help="Turn trajectories into a dataset directory (trajectories + frames).",
                   no_args_is_help=True)
 
 MaxPixels = Annotated[int, typer.Option("--max-pixels", help="Refuse images whose header declares more pixels.")]
-VerifyImages = Annotated[bool, typer.Option("--verify-images/--no-verify-images",
-                                            help="Fully decode every image to catch truncated files.")]
+VerifyImages = Annotated[str, typer.Option("--verify-images", metavar="reduced|full|none",
+                                           help="How every image is decoded to catch truncated or corrupt files: "
+                                                "reduced (a JPEG at 1/8 scale in grayscale: every entropy-coded "
+                                                "segment is still read), full (a full decode) or none (header and "
+                                                "pixel limit only).")]
+NoVerifyImages = Annotated[bool, typer.Option("--no-verify-images", help="The same as --verify-images none.")]
 
 
 @dataclass(frozen=True)
@@ -53,7 +57,8 @@ class Common:
     max_reject_fraction: float = 0.01
     overwrite: bool = False
     max_pixels: int = DEFAULT_MAX_PIXELS
-    verify_images: bool = True
+    verify_images: str = DEFAULT_VERIFY
+    no_verify_images: bool = False
 
     def ingest_config(self) -> IngestConfig:
         return IngestConfig(max_episodes=self.shard_episodes, strict=self.strict,
@@ -61,7 +66,7 @@ class Common:
 
     @property
     def check(self) -> FrameCheck:
-        return FrameCheck(self.max_pixels, self.verify_images)
+        return FrameCheck(self.max_pixels, "none" if self.no_verify_images else self.verify_images)
 
     def run(self, source: Source) -> IngestResult | None:
         return run_and_report(source, self.out, self.ingest_config(), self.overwrite,
@@ -71,10 +76,10 @@ class Common:
 COMMON: dict[str, Any] = {
     "out": OutDir, "workers": Workers, "engine": EngineName, "shard_episodes": MaxEpisodes, "strict": Strict,
     "max_reject_fraction": MaxRejectFraction, "overwrite": Overwrite, "max_pixels": MaxPixels,
-    "verify_images": VerifyImages,
+    "verify_images": VerifyImages, "no_verify_images": NoVerifyImages,
 }
 """Annotation of each shared option (the defaults are :class:`Common`'s)."""
-IMAGE_OPTIONS = ("max_pixels", "verify_images")
+IMAGE_OPTIONS = ("max_pixels", "verify_images", "no_verify_images")
 
 
 def command(name: str, epilog: str, images: bool = True) -> Callable[[Callable[..., None]], Callable[..., None]]:

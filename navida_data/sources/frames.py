@@ -3,8 +3,9 @@
 Frame files are listed by a name pattern and sorted by their number; numbers must be
 consecutive (0- or 1-based). Paths must resolve inside the input root (a ``..`` or a symlink
 that leaves it is refused). Every image is checked: header, pixel limit before decoding, then a
-full decode. The layouts' frame-count rule is N or N + 1 frames for N actions, the last frame
-duplicated when there are N.
+decode (``--verify-images``: reduced by default, see :data:`~navida_data.sources.base.VERIFY_MODES`).
+The layouts' frame-count rule is N or N + 1 frames for N actions, the last frame duplicated when
+there are N.
 """
 
 from __future__ import annotations
@@ -15,16 +16,34 @@ import stat
 from dataclasses import dataclass
 from pathlib import Path
 
-from navida_data.errors import InputError
-from navida_data.sources.base import DEFAULT_MAX_PIXELS, Frame, check_image
+from navida_data.errors import ConfigError, InputError
+from navida_data.sources.base import DEFAULT_MAX_PIXELS, DEFAULT_VERIFY, VERIFY_MODES, Frame, check_image
 
 
 @dataclass(frozen=True)
 class FrameCheck:
-    """max_pixels: refuse images whose header declares more pixels; decode: fully decode each image."""
+    """max_pixels: refuse images whose header declares more pixels; verify: how each image is
+    decoded to verify it (:data:`~navida_data.sources.base.VERIFY_MODES`: ``reduced``, ``full`` or
+    ``none``; ``True`` / ``False`` mean the default mode / ``none``)."""
 
     max_pixels: int = DEFAULT_MAX_PIXELS
-    decode: bool = True
+    verify: str = DEFAULT_VERIFY
+
+    def __post_init__(self) -> None:
+        if isinstance(self.verify, bool):
+            object.__setattr__(self, "verify", DEFAULT_VERIFY if self.verify else "none")
+        if self.verify not in VERIFY_MODES:
+            raise ConfigError(f"--verify-images (verify_images) must be one of {', '.join(VERIFY_MODES)}, "
+                              f"got {self.verify!r}")
+
+    @property
+    def decode(self) -> bool:
+        """Whether images are decoded at all."""
+        return self.verify != "none"
+
+    def config(self) -> dict[str, object]:
+        """The keys a source records for its image checks."""
+        return {"max_pixels": self.max_pixels, "verify_images": self.verify}
 
 
 NAME_MAX = 255
@@ -138,13 +157,57 @@ def _file_type(mode: int) -> str:
     return "not a regular file"
 
 
+_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
+_FAST_OPEN = os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC | _NOFOLLOW
+
+
+def _read_plain(path: str) -> bytes | None:
+    """The bytes of ``path`` when it is a regular file and not a symbolic link, else None (then
+    :func:`read_regular` reads it, or says what is wrong). ``path``'s directory is already resolved."""
+    if not _NOFOLLOW:  # pragma: no cover - no O_NOFOLLOW (not Linux)
+        return None
+    try:
+        fd = os.open(path, _FAST_OPEN)
+    except (OSError, ValueError):
+        return None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            return None
+        parts = []
+        while chunk := os.read(fd, 1 << 20):
+            parts.append(chunk)
+        return parts[0] if len(parts) == 1 else b"".join(parts)
+    except OSError:
+        return None
+    finally:
+        os.close(fd)
+
+
 def read_frames(paths: list[Path], root: Path, file: str, episode: str, check: FrameCheck) -> list[Frame]:
-    """Read and check the images at ``paths`` as frames 0..len-1."""
+    """Read and check the images at ``paths`` as frames 0..len-1.
+
+    Each directory is resolved once: a frame file in a directory inside ``root`` that is itself a
+    regular file (no symbolic link) is opened with ``O_NOFOLLOW``; anything else goes through
+    :func:`read_regular`, which resolves it and gives the error."""
+    base = os.path.realpath(root)
+    inside = base.rstrip(os.sep) + os.sep
+    dirs: dict[Path, str | None] = {}
     out = []
     for k, p in enumerate(paths):
-        data = read_regular(p, root, file, episode)
+        parent = p.parent
+        if parent not in dirs:
+            try:
+                real = os.path.realpath(parent, strict=True)
+            except (OSError, ValueError):
+                real = None
+            dirs[parent] = real if real is not None and (real == base or real.startswith(inside)) else None
+        real_dir = dirs[parent]
+        data = _read_plain(os.path.join(real_dir, p.name)) if real_dir is not None and p.name not in ("", ".", "..") \
+            else None
+        if data is None:
+            data = read_regular(p, root, file, episode)
         try:
-            f = check_image(data, str(p), episode, check.max_pixels, check.decode)
+            f = check_image(data, str(p), episode, check.max_pixels, check.verify)
         except InputError as e:
             raise InputError(file, f"frame {p.name}: {e.reason}", episode, kind=e.kind) from e
         out.append(Frame(k, data, f.format, f.width, f.height))

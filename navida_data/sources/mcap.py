@@ -161,7 +161,7 @@ class McapSource(PlannedSource):
                 "clock": c.clock, "instruction": c.instruction, "instruction_topic": c.instruction_topic,
                 "forward_m": c.forward_m, "turn_deg": c.turn_deg, "max_gap_s": c.max_gap_s,
                 "max_deviation_m": c.max_deviation_m, "split": c.split, "jpeg_quality": c.jpeg_quality,
-                "max_pixels": c.check.max_pixels, "decode": c.check.decode}
+                "max_pixels": c.check.max_pixels, "verify_images": c.check.verify}
 
     def fingerprints(self) -> dict[str, str]:
         return {str(f): fingerprint_file(f) for p in self.cfg.logs for f in log_files(p)}
@@ -427,7 +427,7 @@ class McapSource(PlannedSource):
                         raise InputError(ep.file, f"image for step {k} cannot be read: {e}", ep.episode_id,
                                          kind="bad_image") from e
                     done[loc] = check_image(img, ep.file, ep.episode_id, self.cfg.check.max_pixels,
-                                            self.cfg.check.decode)
+                                            self.cfg.check.verify)
                 f = done[loc]
                 frames.append(Frame(k, f.image, f.format, f.width, f.height))
         except (InputError, Unsupported) as e:

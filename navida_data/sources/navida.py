@@ -60,7 +60,7 @@ class NavidaSource(PlannedSource):
     def config(self) -> dict[str, Any]:
         return {"source": self.name, "annotations": str(self.cfg.annotations), "images": str(self.cfg.images),
                 "dataset_name": self.cfg.dataset_name, "max_pixels": self.cfg.check.max_pixels,
-                "decode": self.cfg.check.decode}
+                "verify_images": self.cfg.check.verify}
 
     def fingerprints(self) -> dict[str, str]:
         return {str(self.cfg.annotations): fingerprint_file(self.cfg.annotations)}

@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Any
 
 from navida_data.errors import ConfigError
-from navida_data.sources.base import DEFAULT_MAX_PIXELS, Source
+from navida_data.sources.base import DEFAULT_MAX_PIXELS, DEFAULT_VERIFY, Source
 from navida_data.sources.frames import FrameCheck
 
 KNOWN = ("synthetic", "navida", "streamvln", "vlnce", "mcap")
@@ -26,7 +26,7 @@ def make(kind: str | None, spec: dict[str, Any], where: str, base: Path = Path("
     spec = {k: (base / Path(v) if k in PATHS and v is not None else v) for k, v in spec.items()}
     if "logs" in spec:  # a list of paths
         spec["logs"] = tuple(base / Path(v) for v in spec["logs"])
-    check = FrameCheck(int(spec.pop("max_pixels", DEFAULT_MAX_PIXELS)), bool(spec.pop("verify_images", True)))
+    check = FrameCheck(int(spec.pop("max_pixels", DEFAULT_MAX_PIXELS)), spec.pop("verify_images", DEFAULT_VERIFY))
     try:
         if kind == "navida":
             from navida_data.sources.navida import NavidaConfig, NavidaSource

@@ -83,7 +83,7 @@ class StreamVLNSource(PlannedSource):
 
     def config(self) -> dict[str, Any]:
         return {"source": self.name, "annotations": str(self.cfg.annotations), "root": str(self.cfg.root),
-                "max_pixels": self.cfg.check.max_pixels, "decode": self.cfg.check.decode,
+                "max_pixels": self.cfg.check.max_pixels, "verify_images": self.cfg.check.verify,
                 "min_actions": self.cfg.min_actions}
 
     def fingerprints(self) -> dict[str, str]:

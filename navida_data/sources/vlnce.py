@@ -97,7 +97,7 @@ class VLNCESource(PlannedSource):
         return {"source": self.name, "episodes": str(c.episodes), "gt": str(c.gt),
                 "frames": None if c.frames is None else str(c.frames), "languages": list(c.languages),
                 "turn_deg": c.turn_deg, "forward_m": c.forward_m, "max_pixels": c.check.max_pixels,
-                "decode": c.check.decode}
+                "verify_images": c.check.verify}
 
     def fingerprints(self) -> dict[str, str]:
         return {str(p): fingerprint_file(p) for p in (self.cfg.episodes, self.cfg.gt)}

@@ -140,3 +140,16 @@ def test_the_walked_header_defers_unusual_jpegs_to_pillow():
     i = data.find(b"\xff\xc0")
     twelve_bit = data[:i + 4] + b"\x0c" + data[i + 5:]
     assert _jpeg_walk(twelve_bit)[0] == [] and image_header(twelve_bit) == _pillow_header(twelve_bit)
+
+
+def test_a_header_walked_before_is_reused_only_for_frames_that_start_with_it():
+    from navida_data.sources import base
+
+    a, b = image(4, "jpg", 64, 48), image(5, "jpg", 64, 48)
+    base._last_header.clear()
+    fresh = [_jpeg_walk(x) for x in (a, b, a[:len(a) // 2])]
+    assert base._last_header and b.startswith(base._last_header[0][0])  # same camera, same header bytes
+    again = [_jpeg_walk(x) for x in (a, b, a[:len(a) // 2])]
+    assert again == fresh and fresh[2][1] is None
+    other = image(6, "jpg", 32, 24)  # another size: its own walk
+    assert _jpeg_walk(other)[0] == [(32, 24, 3)] and _jpeg_walk(a) == fresh[0]

@@ -24,6 +24,7 @@ from typing import Any, Protocol
 
 import cv2
 import numpy as np
+from PIL import Image
 
 from navida_data.errors import InputError
 from navida_data.storage.model import TrajectoryRow
@@ -143,8 +144,6 @@ def _ordinary_jpeg(sofs: list[tuple[int, int, int]]) -> tuple[str, int, int] | N
     w, h, _ = sofs[0]
     if w <= 0 or h <= 0:
         return None
-    from PIL import Image
-
     limit = Image.MAX_IMAGE_PIXELS
     if limit is not None and w * h > 2 * limit:
         raise PixelLimitExceeded(f"Image size ({w * h} pixels) exceeds limit of {2 * limit} pixels, "
@@ -165,6 +164,12 @@ def _jpeg_walk(data: bytes) -> tuple[list[tuple[int, int, int]], int | None]:
     1, 3 or 4 components. Otherwise the list is empty and the caller asks Pillow."""
     sofs, ordinary, end = _walk(data)
     return (sofs if ordinary else []), end
+
+
+_last_header: list[tuple[bytes, list[tuple[int, int, int]]]] = []
+"""The last ordinary header walked (the bytes up to the end of its first scan header, its frame
+headers): frames of one camera share it byte for byte, and the walk over the same bytes gives
+the same result, so the next frame that starts with them continues from there."""
 
 
 def _app_ok(marker: int, seg: bytes) -> bool:
@@ -191,10 +196,18 @@ _NEXT_MARKER = re.compile(rb"\xff[^\x00\xd0-\xd7\xff]")
 
 
 def _walk(data: bytes) -> tuple[list[tuple[int, int, int]], bool, int | None]:
-    sofs: list[tuple[int, int, int]] = []
-    ordinary = False  # a whole scan header was reached with every segment before it ordinary
-    header_ok = True  # before the first scan, and every segment so far ordinary
-    i, n = 2, len(data)
+    n = len(data)
+    last = _last_header[0] if _last_header else None  # one read: another thread may replace it
+    if last is not None and data.startswith(last[0]):
+        sofs, ordinary, header_ok, i = list(last[1]), True, False, len(last[0])
+        m = _NEXT_MARKER.search(data, i)
+        if m is None:
+            return sofs, ordinary, None
+        i = m.start()
+    else:
+        sofs, ordinary, header_ok, i = [], False, True, 2
+    # ordinary: a whole scan header was reached with every segment before it ordinary
+    # header_ok: before the first scan, and every segment so far ordinary
     while i + 4 <= n:
         if data[i] != 0xFF:
             return sofs, ordinary, None
@@ -227,6 +240,8 @@ def _walk(data: bytes) -> tuple[list[tuple[int, int, int]], bool, int | None]:
         i += 2 + length
         if marker == 0xDA:  # start of scan: entropy-coded data up to the next marker (not FF00, not RSTn)
             ordinary = header_ok and i <= n  # a whole scan header, as Pillow reads it
+            if ordinary:
+                _last_header[:] = [(data[:i], list(sofs))]
             header_ok = False
             m = _NEXT_MARKER.search(data, i)
             if m is None:

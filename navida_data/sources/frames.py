@@ -97,7 +97,7 @@ def list_numbered(d: Path, pattern: re.Pattern[str], file: str, episode: str,
     try:
         if not d.is_dir():
             raise InputError(file, f"frame directory {d}{label} does not exist", episode, kind="missing_frames")
-        names = sorted(p.name for p in d.iterdir())
+        names = sorted(os.listdir(d))
     except OSError as e:
         raise InputError(file, f"cannot list frame directory {d}{label}: {_reason(e)}", episode,
                          kind="missing_frames") from None
@@ -171,12 +171,17 @@ def _read_plain(path: str) -> bytes | None:
     except (OSError, ValueError):
         return None
     try:
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
             return None
-        parts = []
+        size = st.st_size
+        data = os.read(fd, size + 1)  # a regular file: a shorter read is its end
+        if len(data) <= size:
+            return data
+        parts = [data]  # it grew since fstat: read on to its end
         while chunk := os.read(fd, 1 << 20):
             parts.append(chunk)
-        return parts[0] if len(parts) == 1 else b"".join(parts)
+        return b"".join(parts)
     except OSError:
         return None
     finally:
@@ -191,10 +196,10 @@ def read_frames(paths: list[Path], root: Path, file: str, episode: str, check: F
     :func:`read_regular`, which resolves it and gives the error."""
     base = os.path.realpath(root)
     inside = base.rstrip(os.sep) + os.sep
-    dirs: dict[Path, str | None] = {}
+    dirs: dict[str, str | None] = {}
     out = []
     for k, p in enumerate(paths):
-        parent = p.parent
+        parent, name = os.path.split(os.fspath(p))
         if parent not in dirs:
             try:
                 real = os.path.realpath(parent, strict=True)
@@ -202,12 +207,12 @@ def read_frames(paths: list[Path], root: Path, file: str, episode: str, check: F
                 real = None
             dirs[parent] = real if real is not None and (real == base or real.startswith(inside)) else None
         real_dir = dirs[parent]
-        data = _read_plain(os.path.join(real_dir, p.name)) if real_dir is not None and p.name not in ("", ".", "..") \
+        data = _read_plain(os.path.join(real_dir, name)) if real_dir is not None and name not in ("", ".", "..") \
             else None
         if data is None:
             data = read_regular(p, root, file, episode)
-        try:
-            f = check_image(data, str(p), episode, check.max_pixels, check.verify)
+        try:  # the error names the annotation file and the frame (check_image's own file name is not used)
+            f = check_image(data, "", episode, check.max_pixels, check.verify)
         except InputError as e:
             raise InputError(file, f"frame {p.name}: {e.reason}", episode, kind=e.kind) from e
         out.append(Frame(k, data, f.format, f.width, f.height))

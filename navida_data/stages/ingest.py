@@ -22,6 +22,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import pyarrow as pa
+
 from navida_data.errors import ConfigError, DatasetError, InputError, NavidaError, TooManyRejects
 from navida_data.sources.base import Episode, Loaded, Source, TaskSize, single_threaded_cv2
 from navida_data.stages.engine import Engine, EngineConfig, default_workers, make_engine, tracked
@@ -29,7 +31,7 @@ from navida_data.storage import layout
 from navida_data.storage.dataset_dir import writing
 from navida_data.storage.manifest import load_manifest, save_manifest
 from navida_data.storage.model import IngestShardRecord, Manifest, RejectRecord, StageEntry, TrajectoryRow
-from navida_data.storage.schemas import to_table
+from navida_data.storage.schemas import get_schema, to_table
 from navida_data.storage.shards import (
     ShardWriter,
     WriterConfig,
@@ -185,10 +187,19 @@ class _ShardJob:
     exclude: tuple[str, ...] = ()
 
 
-def _frame_columns(ep: Episode) -> dict[str, list[Any]]:
+def _frames_table(ep: Episode) -> pa.Table:
+    """One episode's frames as a ``frames`` table: each column built as its schema field's type
+    (the same table as ``to_table`` of the columns, without the cost of ``Table.from_pydict``
+    with a schema, which was most of the Arrow time of an ingest)."""
     fs = ep.frames
-    return {"episode_id": [ep.episode_id] * len(fs), "step": [f.step for f in fs], "image": [f.image for f in fs],
-            "format": [f.format for f in fs], "width": [f.width for f in fs], "height": [f.height for f in fs]}
+    schema = get_schema("frames")
+    cols: dict[str, list[Any]] = {
+        "episode_id": [ep.episode_id] * len(fs), "step": [f.step for f in fs], "image": [f.image for f in fs],
+        "format": [f.format for f in fs], "width": [f.width for f in fs], "height": [f.height for f in fs]}
+    try:
+        return pa.Table.from_arrays([pa.array(cols[f.name], f.type) for f in schema], schema=schema)
+    except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError):  # pragma: no cover - a source bug: say what
+        return to_table(cols, "frames")
 
 
 def _ingest_shard(job: _ShardJob) -> IngestShardRecord:
@@ -227,7 +238,7 @@ def _ingest_shard(job: _ShardJob) -> IngestShardRecord:
                 seen.add(ep.episode_id)
                 rows.append(ep.row)
                 if ep.frames:
-                    frames.write(to_table(_frame_columns(ep), "frames"))
+                    frames.write(_frames_table(ep))
                     frame_rows += len(ep.frames)
                 entries += kept
             rejects.extend(_reject_record(n_input, e) for e in errors)

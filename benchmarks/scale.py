@@ -102,9 +102,9 @@ def _files_of(ann: Path, images: Path) -> list[Path]:
     return out
 
 
-def copy_limit(files: list[Path], out: Path) -> tuple[float, int]:
-    """Read the JPEG files and write their bytes into one Parquet file with pyarrow: (s, bytes)."""
-    t = time.perf_counter()
+def copy_limit(files: list[Path], out: Path) -> tuple[float, int, float]:
+    """Read the JPEG files and write their bytes into one Parquet file with pyarrow: (s, bytes, CPU s)."""
+    t, cpu = time.perf_counter(), time.process_time()
     schema = pa.schema([("path", pa.string()), ("image", pa.binary())])
     total = 0
     with pq.ParquetWriter(out, schema, compression="none") as w:
@@ -113,13 +113,13 @@ def copy_limit(files: list[Path], out: Path) -> tuple[float, int]:
             data = [p.read_bytes() for p in batch]
             total += sum(map(len, data))
             w.write_table(pa.table({"path": [str(p) for p in batch], "image": data}, schema=schema))
-    return time.perf_counter() - t, total
+    return time.perf_counter() - t, total, time.process_time() - cpu
 
 
-def _ingest(ctx: Context, n: int, workers: int, out: Path, engine: str = "local") -> Any:
+def _ingest(ctx: Context, n: int, workers: int, out: Path, engine: str = "local", *extra: object) -> Any:
     ann, images = navida_input(ctx, n)
     return run_cli("ingest", "navida", "--annotations", ann, "--images", images, "--out", out,
-                   "--workers", workers, "--engine", engine, "--max-reject-fraction", 1.0)
+                   "--workers", workers, "--engine", engine, "--max-reject-fraction", 1.0, *extra)
 
 
 def _manifest(d: Path) -> dict[str, Any]:
@@ -131,29 +131,43 @@ def _size(d: Path, tables: tuple[str, ...]) -> int:
 
 
 def bench_ingest(ctx: Context) -> list[Result]:
-    """1 (ingest vs copy limit), 3 (ingest scaling), 7 (storage)."""
+    """1 (ingest vs copy limit; also with the full decode check), 3 (ingest scaling), 7 (storage)."""
     n = 300 if ctx.quick else 2000
     ann, images = navida_input(ctx, n)
     files = _files_of(ann, images)
     nbytes = sum(p.stat().st_size for p in files)
-    copy_s, _ = copy_limit(files, ctx.tmp / "copy.parquet")
+    load = os.getloadavg()[0]
+    copy_s, _, copy_cpu = copy_limit(files, ctx.tmp / "copy.parquet")
     (ctx.tmp / "copy.parquet").unlink()
     one = _ingest(ctx, n, 1, ctx.tmp / f"ing1-{n}")
     two = _ingest(ctx, n, 2, ctx.tmp / f"ing2-{n}")
+    full = _ingest(ctx, n, 2, ctx.tmp / f"ingf-{n}", "local", "--verify-images", "full")
     frames = _manifest(ctx.tmp / f"ing2-{n}")["stages"]["ingest"]["counts"]["frames"]
     assert frames == len(files), (frames, len(files))
+    same = all(a.read_bytes() == b.read_bytes() for t in ("frames", "trajectories")
+               for a, b in zip(sorted((ctx.tmp / f"ing1-{n}" / t).glob("*.parquet")),
+                               sorted((ctx.tmp / f"ingf-{n}" / t).glob("*.parquet")), strict=True))
+    shutil.rmtree(ctx.tmp / f"ingf-{n}")
     ctx.cache.update(ingest_1w_s=one.seconds, ingest_2w_s=two.seconds, frames=frames, ingest_dir=ctx.tmp / f"ing1-{n}",
                      ingest_rss={n: one.max_rss_mib})
     stored = _size(ctx.tmp / f"ing2-{n}", ("trajectories", "frames"))
     shutil.rmtree(ctx.tmp / f"ing2-{n}")
     mb = nbytes / 1e6
+    copy_rate = len(files) / copy_s
+    ratio, full_ratio = (frames / two.seconds) / copy_rate, (frames / full.seconds) / copy_rate
+    cpu = (f"CPU: copy {copy_cpu:.1f} s ({len(files) / copy_cpu:,.0f} frames per CPU-s), ingest 1 worker "
+           f"{one.cpu_s:.1f} s ({frames / one.cpu_s:,.0f} frames per CPU-s), 2 workers {two.cpu_s:.1f} s; "
+           f"load average {load:.1f} before the run")
     return [
         Result(f"1. ingest {n} episodes, 2 workers", frames / two.seconds, "frames/s", "copy limit (read + pyarrow)",
-               len(files) / copy_s, (frames / two.seconds) / (len(files) / copy_s), ">= 0.5x",
-               (frames / two.seconds) / (len(files) / copy_s) >= 0.5,
+               copy_rate, ratio, ">= 0.5x", ratio >= 0.5,
                note=f"{frames} frames, {mb:.0f} MB: ingest {mb / two.seconds:.1f} MB/s ({two.seconds:.1f} s), "
                     f"copy {mb / copy_s:.1f} MB/s ({copy_s:.1f} s); ingest includes process start-up and the "
-                    f"JPEG decode check (--verify-images reduced, the default)"),
+                    f"JPEG decode check (--verify-images reduced, the default); {cpu}"),
+        Result(f"1b. ingest {n} episodes, 2 workers, --verify-images full", frames / full.seconds, "frames/s",
+               "copy limit (read + pyarrow)", copy_rate, full_ratio, "", None,
+               note=f"{full.seconds:.1f} s, {full.cpu_s:.1f} CPU-s (reduced: {two.cpu_s:.1f} CPU-s); shards identical "
+                    f"to the reduced check's: {same}"),
         Result(f"3a. ingest scaling {n} episodes", one.seconds / two.seconds, "x", "1 worker (s)", one.seconds,
                one.seconds / two.seconds, ">= 1.7x", one.seconds / two.seconds >= 1.7,
                note=f"1 worker {one.seconds:.1f} s, 2 workers {two.seconds:.1f} s"),

@@ -98,18 +98,19 @@ def test_interrupted_stage_resumes(synth_dataset, tmp_path):
 
 
 TRAJ_COLUMNS = ["episode_id", "source_episode_ids", "instructions", "actions"]
-rows_st = st.lists(st.tuples(
-    st.lists(st.tuples(st.sampled_from(["a", "b", "c"]), st.integers(0, 2)), max_size=3, unique=True),
-    st.lists(st.sampled_from([0, 1, 1, 2, 3]), max_size=30)), max_size=6)
+rows_st = st.lists(st.tuples(  # instructions (source episode, index; None: a field the source left out), actions
+    st.lists(st.tuples(st.sampled_from(["a", "b", "c", None]), st.sampled_from([0, 1, 2, None])), max_size=3),
+    st.lists(st.sampled_from([0, 1, 1, 2, 3]), max_size=30), st.lists(st.sampled_from(["x", "y"]), max_size=2)),
+    max_size=6)
 hpac_st = st.builds(HPACConfig, p=st.sampled_from([0.0, 0.7, 1.0]), n=st.integers(1, 4),
                     max_units=st.integers(1, 3), seed=st.integers(0, 9), shared_chunking=st.booleans(),
                     ids_per=st.sampled_from(list(IdsPer)), generator=st.sampled_from(list(Generator)))
 
 
 def _traj_table(spec):
-    rows = [_row([_ins(s, j) for s, j in ins], actions, eid=f"t{k}") if ins else
-            {"episode_id": f"t{k}", "source_episode_ids": [f"log{k}"], "instructions": [], "actions": actions}
-            for k, (ins, actions) in enumerate(spec)]
+    rows = [{"episode_id": f"t{k}", "source_episode_ids": srcs, "actions": actions,
+             "instructions": [{**_ins(s, j), "source_episode_id": s, "instruction_index": j} for s, j in ins]}
+            for k, (ins, actions, srcs) in enumerate(spec)]
     schema = get_schema("trajectories")
     return pa.Table.from_pylist(rows, schema=pa.schema([schema.field(c) for c in TRAJ_COLUMNS])), rows
 
@@ -122,7 +123,7 @@ def test_chunk_table_equals_the_rows_chunked_one_by_one(spec, cfg):
     got = chunk_table(table, cfg)
     assert got.schema.equals(want.schema, check_metadata=True)
     assert got.equals(want)
-    assert chunk_counts(got, len(rows))["records"] == sum(max(len(ins), 1) for ins, _ in spec)
+    assert chunk_counts(got, len(rows))["records"] == sum(len(ins) or len(srcs) or 1 for ins, _, srcs in spec)
 
 
 @settings(max_examples=30, deadline=None)

@@ -180,8 +180,13 @@ def hpac(actions: Sequence[int], draws: Sequence[float] | np.ndarray, p: float =
 def record_seeds(keys: Iterable[str], task: str, cfg: HPACConfig) -> np.ndarray:
     """The stable seeds (uint64) of the records ``keys`` for ``task`` (:func:`stable_seed`, batched)."""
     prefix = f"{cfg.seed}\x1f{cfg.draw_task(task)}\x1f"
+    return stable_seeds([f"{prefix}{k}".encode() for k in keys])
+
+
+def stable_seeds(messages: Iterable[bytes]) -> np.ndarray:
+    """:func:`stable_seed` of already-joined ``f"{seed}\\x1f{task}\\x1f{key}"`` messages (UTF-8), as uint64."""
     blake = hashlib.blake2b
-    digest = b"".join([blake(f"{prefix}{k}".encode(), digest_size=8).digest() for k in keys])
+    digest = b"".join([blake(m, digest_size=8).digest() for m in messages])
     return np.frombuffer(digest, dtype="<u8").astype(np.uint64)
 
 

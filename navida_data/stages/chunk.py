@@ -31,7 +31,7 @@ from navida_data.core.hpac import (
     chunk_episode,
     hpac_batch,
     record_key,
-    record_seeds,
+    stable_seeds,
 )
 from navida_data.errors import ConfigError
 from navida_data.stages.runner import EngineLike, run_stage
@@ -95,63 +95,64 @@ def _list_column(table: pa.Table, name: str) -> tuple[np.ndarray, pa.Array]:
     return off - off[0], col.flatten()
 
 
-def shard_records(traj: pa.Table) -> list[list[Record]]:
-    """:func:`row_records` of every row of a trajectories table, read column-wise."""
-    ids = traj["episode_id"].to_pylist()
+def _shard_records(traj: pa.Table) -> tuple[np.ndarray, pa.Array, np.ndarray]:
+    """:func:`row_records` of every row of a trajectories table, as columns: the records' row
+    offsets, their ``source_episode_id`` (strings) and ``instruction_index`` (int32)."""
+    eid = traj["episode_id"].combine_chunks()
+    rows = len(eid)
     ins_off, ins = _list_column(traj, "instructions")
     src_off, srcs = _list_column(traj, "source_episode_ids")
-    ins_src = ins.field("source_episode_id").to_pylist()
-    ins_idx = ins.field("instruction_index").to_pylist()
-    src_all = srcs.to_pylist()
-    out = []
-    for r, eid in enumerate(ids):
-        lo, hi = int(ins_off[r]), int(ins_off[r + 1])
-        if lo == hi:
-            out.append([Record(str(e), 0) for e in (src_all[int(src_off[r]):int(src_off[r + 1])] or [eid])])
-            continue
-        out.append([Record(str(eid) if ins_src[k] is None else str(ins_src[k]),
-                           j if ins_idx[k] is None else int(ins_idx[k])) for j, k in enumerate(range(lo, hi))])
-    return out
+    n_ins, n_src = np.diff(ins_off), np.diff(src_off)
+    # an instruction's record; a null field falls back to the row's episode id / its position
+    ins_row = np.repeat(np.arange(rows), n_ins)
+    ins_src = ins.field("source_episode_id")
+    ins_src = pc.if_else(pc.is_null(ins_src), eid.take(pa.array(ins_row)), ins_src)
+    ins_idx = ins.field("instruction_index")
+    pos = np.arange(len(ins), dtype=np.int32) - ins_off[:-1][ins_row].astype(np.int32)
+    ins_idx = np.where(ins_idx.is_null().to_numpy(zero_copy_only=False), pos,
+                       ins_idx.fill_null(0).to_numpy(zero_copy_only=False)).astype(np.int32)
+    # candidates: instructions, then source episode ids (index 0), then the row's episode id (index 0)
+    src_all = pa.concat_arrays([ins_src.cast(pa.string()), srcs.cast(pa.string()), eid.cast(pa.string())])
+    idx_all = np.concatenate([ins_idx, np.zeros(len(srcs) + rows, dtype=np.int32)])
+    count = np.where(n_ins > 0, n_ins, np.maximum(n_src, 1))
+    base = np.where(n_ins > 0, ins_off[:-1],
+                    np.where(n_src > 0, len(ins) + src_off[:-1], len(ins) + len(srcs) + np.arange(rows)))
+    rec_off = np.concatenate(([0], np.cumsum(count))).astype(np.int64)
+    pick = np.repeat(base - rec_off[:-1], count) + np.arange(rec_off[-1], dtype=np.int64)
+    return rec_off, src_all.take(pa.array(pick)), idx_all[pick]
 
 
 def chunk_table(traj: pa.Table, cfg: HPACConfig) -> pa.Table:
     """The ``chunks`` table of a trajectories table (columns ``episode_id``, ``source_episode_ids``,
     ``instructions``, ``actions``): the rows :func:`chunk_rows` makes, in the same order, built as
     columns. Each record keeps its own generator, so a row chunks the same in any shard."""
-    recs = shard_records(traj)
+    rec_off, rec_src, rec_idx = _shard_records(traj)
     act_off, act_vals = _list_column(traj, "actions")
     actions = act_vals.to_numpy(zero_copy_only=False)
-    ep: list[str] = []
-    task_col: list[str] = []
-    src: list[str] = []
-    idx: list[int] = []
-    row_of: list[int] = []
-    task_of: list[bool] = []
-    keys_of: dict[str, list[str]] = {t: [] for t in TASKS}
-    for r, eid in enumerate(traj["episode_id"].to_pylist()):
-        for t in TASKS:
-            for rec in (recs[r][:1] if t == "ids" and cfg.ids_per == IdsPer.trajectory else recs[r]):
-                ep.append(eid)
-                task_col.append(t)
-                src.append(rec.source_episode_id)
-                idx.append(rec.instruction_index)
-                row_of.append(r)
-                task_of.append(t == "ids")
-                keys_of[t].append(record_key(rec.source_episode_id, rec.instruction_index))
-    rows = np.asarray(row_of, dtype=np.int64)
-    is_ids = np.asarray(task_of, dtype=bool)
-    seeds = np.empty(len(rows), dtype=np.uint64)
-    for t, mask in (("vln", ~is_ids), ("ids", is_ids)):
-        seeds[mask] = record_seeds(keys_of[t], t, cfg)
-    lengths = np.diff(act_off)[rows] if len(rows) else np.zeros(0, dtype=np.int64)
+    # output rows: per trajectory row, its VLN records, then its IDS records (all, or the first)
+    n_rec = np.diff(rec_off)
+    n_ids = np.minimum(n_rec, 1) if cfg.ids_per == IdsPer.trajectory else n_rec
+    per_row = n_rec + n_ids
+    out_off = np.concatenate(([0], np.cumsum(per_row))).astype(np.int64)
+    rows = np.repeat(np.arange(len(n_rec), dtype=np.int64), per_row)
+    q = np.arange(out_off[-1], dtype=np.int64) - out_off[:-1][rows]
+    is_ids = q >= n_rec[rows]
+    rec = pa.array(rec_off[:-1][rows] + np.where(is_ids, q - n_rec[rows], q))
+    src = rec_src.take(rec)
+    idx = rec_idx[rec.to_numpy()]
+    ids_mask = pa.array(is_ids)
+    task = pc.if_else(ids_mask, "ids", "vln")
+    prefix = pc.if_else(ids_mask, f"{cfg.seed}\x1f{cfg.draw_task('ids')}", f"{cfg.seed}\x1f{cfg.draw_task('vln')}")
+    seeds = stable_seeds(pc.binary_join_element_wise(prefix, src, pc.cast(pa.array(idx), pa.string()), "\x1f")
+                         .cast(pa.binary()).to_pylist())
+    lengths = np.diff(act_off)[rows]
     offsets = np.concatenate(([0], np.cumsum(lengths))).astype(np.int64)
     gather = np.arange(offsets[-1], dtype=np.int64) + np.repeat(act_off[:-1][rows] - offsets[:-1], lengths)
     cols = hpac_batch(actions[gather], offsets, batch_draws(seeds, offsets, cfg.generator), cfg.p, cfg.n,
                       cfg.max_units)
-    return pa.Table.from_arrays([pa.array(ep, pa.string()), pa.array(task_col, pa.string()),
-                                 pa.array(src, pa.string()), pa.array(idx, pa.int32()),
-                                 pa.array(lengths.astype(np.int32), pa.int32()), chunk_list_array(cols)],
-                                schema=get_schema("chunks"))
+    return pa.Table.from_arrays([traj["episode_id"].combine_chunks().take(pa.array(rows)).cast(pa.string()),
+                                 task, src, pa.array(idx, pa.int32()), pa.array(lengths.astype(np.int32), pa.int32()),
+                                 chunk_list_array(cols)], schema=get_schema("chunks"))
 
 
 def chunk_list_array(cols: ChunkColumns) -> pa.Array:

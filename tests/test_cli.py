@@ -145,3 +145,28 @@ def test_ingest_subcommands_share_the_common_options():
         assert {"--out", "--workers", "--shard-episodes", "--strict", "--max-reject-fraction",
                 "--overwrite"} <= opts, name
         assert ("--max-pixels" in opts) == (name != "synthetic"), name
+
+
+HEAVY = ("datasets", "huggingface_hub", "cv2", "torch", "PIL", "matplotlib", "pyarrow.dataset", "ray")
+_WATCH = ("import atexit, sys\n"
+          "atexit.register(lambda: print('loaded:', ','.join(m for m in {heavy!r} if m in sys.modules)))\n"
+          "from navida_data.cli.main import main\n"
+          "sys.argv = ['navida-data', *sys.argv[1:]]\n"
+          "main()\n")
+
+
+def test_sample_stage_commands_import_nothing_heavy(synth_dataset, tmp_path):
+    """chunk, build-ids and build-vln (card included) start without datasets, huggingface_hub,
+    OpenCV, torch, PIL, matplotlib, pyarrow.dataset or Ray: start-up is most of a small build. (typer
+    itself imports pydantic.)"""
+    import shutil
+
+    d = tmp_path / "d"
+    shutil.copytree(synth_dataset, d)
+    code = _WATCH.format(heavy=HEAVY)
+    for args in (["chunk", d, "--seed", 7], ["build-ids", d], ["build-vln", d]):
+        res = subprocess.run([sys.executable, "-c", code, *map(str, args), "--workers", "1"], capture_output=True,
+                             text=True, env={**__import__("os").environ, "NAVIDA_NO_PROGRESS": "1"})
+        assert res.returncode == 0, res.stderr
+        assert res.stdout.strip().splitlines()[-1] == "loaded:", (args, res.stdout)
+    assert "seed" in (d / "manifest.json").read_text() and (d / "README.md").read_text().startswith("---\nlanguage:")

@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import datasets
 import pyarrow.parquet as pq
@@ -72,3 +73,116 @@ def test_real_source_license_is_stated_per_source(tmp_path):
     assert data.license == "other" and data.to_dict()["license_name"] == "vlnce-source-terms"
     assert "Matterport3D" in LICENSES["vlnce"][1]
     assert json.loads(json.dumps(data.to_dict()))["license"] == "other"
+
+
+# ---- the card without `datasets`: checked byte for byte against what the two libraries write
+
+def hub_card_text(m, shard_split):
+    """The card as huggingface_hub's DatasetCard and datasets' DatasetInfosDict write it (the way
+    navida-data wrote it before it built the YAML itself): the reference of the fast path."""
+    from datasets.info import DatasetInfosDict
+    from huggingface_hub import DatasetCard, DatasetCardData
+
+    from navida_data.storage import layout
+    from navida_data.storage.manifest import _card_configs, _schema_name, _size_category, _split_order, card_text
+    from navida_data.storage.schemas import get_schema
+
+    stages = m.get("stages", {})
+    configs, infos, samples = [], {}, 0
+    for table, stage in _card_configs(m):
+        st = stages.get(stage)
+        if not st or not st["complete"]:
+            continue
+        by_split = {}
+        for f in st["files"][table]:
+            by_split.setdefault(shard_split.get(layout.shard_of(Path(f["path"])), "train"), []).append(f)
+        if not by_split:
+            continue
+        order = _split_order(set(by_split))
+        configs.append({"config_name": table, "data_files": [
+            {"split": sp, "path": [f["path"] for f in by_split[sp]]} for sp in order]})
+        split_infos = {sp: datasets.SplitInfo(sp, num_bytes=sum(f["bytes"] for f in by_split[sp]),
+                                              num_examples=sum(f["rows"] for f in by_split[sp])) for sp in order}
+        size = sum(f["bytes"] for fs in by_split.values() for f in fs)
+        infos[table] = datasets.DatasetInfo(
+            features=datasets.Features.from_arrow_schema(get_schema(_schema_name(m, table))),
+            splits=datasets.SplitDict(split_infos), download_size=size, dataset_size=size, config_name=table)
+        if table in ("ids", "vln"):
+            samples += sum(i.num_examples for i in split_infos.values())
+    from navida_data.storage.manifest import LICENSES, source_kind
+
+    kind = source_kind(m)
+    license_id, _ = LICENSES.get(kind, ("other", ""))
+    extra = {"license_name": f"{kind}-source-terms"} if license_id == "other" else {}
+    data = DatasetCardData(
+        **extra, license=license_id, language=["en"], task_categories=["robotics", "image-text-to-text"],
+        size_categories=[_size_category(samples)], pretty_name=f"NaVIDA training data ({kind})",
+        tags=["navida", "vision-language-navigation", "inverse-dynamics"], configs=configs)
+    DatasetInfosDict(infos).to_dataset_card_data(data)
+    body = card_text(m, shard_split).split("\n---\n\n", 1)[1]
+    return str(DatasetCard(f"---\n{data.to_yaml()}\n---\n\n" + body))
+
+
+@pytest.mark.parametrize("name", ["trajectories", "frames", "chunks", "ids", "vln", "ids_embedded", "vln_embedded"])
+def test_card_features_are_what_datasets_derives_from_each_schema(name):
+    from navida_data.storage.schemas import SCHEMAS, card_features
+
+    assert set(SCHEMAS) == {"trajectories", "frames", "chunks", "ids", "vln", "ids_embedded", "vln_embedded"}
+    schema = SCHEMAS[name]
+    assert card_features(schema) == datasets.Features.from_arrow_schema(schema)._to_yaml_list()
+
+
+def test_card_features_follow_arrow_types_without_feature_metadata():
+    import pyarrow as pa
+
+    from navida_data.storage.schemas import HF_IMAGE, card_features
+
+    schema = pa.schema([("a", pa.float32()), ("b", pa.list_(pa.float64())), ("c", pa.bool_()),
+                        ("d", pa.list_(pa.list_(pa.int16()))), ("e", HF_IMAGE), ("f", pa.large_string())])
+    assert card_features(schema) == datasets.Features.from_arrow_schema(schema)._to_yaml_list()
+
+
+def _manifest_variants(m):
+    """Manifests covering each card shape: as built, before ingest, one config only, named configs,
+    embedded images, an incomplete stage, a mixed-split shard."""
+    import copy
+
+    out = [m, load_manifest(Path("/nonexistent"), required=False)]
+    one = copy.deepcopy(m)
+    one["stages"] = {"ingest": {**one["stages"]["ingest"], "files": {**one["stages"]["ingest"]["files"],
+                                                                      "frames": []}}}
+    out.append(one)
+    named = copy.deepcopy(m)
+    for stage, base, table, base_table in (("ids_mcq", "ids", "ids_mcq", "ids"), ("vln_n1", "vln", "vln_n1", "vln"),
+                                           ("chunk_n1", "chunk", "chunks_n1", "chunks")):
+        src = named["stages"][base]
+        files = [{**f, "path": f["path"].replace(f"{base_table}/", f"{table}/")} for f in src["files"][base_table]]
+        named["stages"][stage] = {**src, "files": {table: files}}
+    out.append(named)
+    emb = copy.deepcopy(m)
+    emb["stages"]["vln"]["config"] = {**emb["stages"]["vln"]["config"], "embed_images": True}
+    emb["stages"]["ids"]["config"] = {**emb["stages"]["ids"]["config"], "embed_images": True}
+    out.append(emb)
+    part = copy.deepcopy(m)
+    part["stages"]["vln"]["complete"] = False
+    part["stages"]["ingest"]["source"] = {"source": "mcap"}
+    out.append(part)
+    return out
+
+
+def test_card_is_byte_identical_to_what_huggingface_hub_and_datasets_write(with_val, synth_dataset):
+    from navida_data.storage.manifest import card_metadata, card_text, shard_splits
+
+    checked = 0
+    for root in (with_val, synth_dataset):
+        m = load_manifest(root)
+        splits = shard_splits(root, m)
+        variants = _manifest_variants(m)
+        assert {"ids_mcq", "vln_n1", "chunks_n1"} <= {c["config_name"] for c in card_metadata(variants[3])["configs"]}
+        assert isinstance(card_metadata(variants[2])["dataset_info"], dict)  # one config: a mapping, not a list
+        for variant in variants:
+            for split_of in (splits, {}, {0: "mixed", 1: "val_seen"}):
+                assert card_text(variant, split_of) == hub_card_text(variant, split_of)
+                checked += 1
+        assert (root / "README.md").read_text() == hub_card_text(m, splits)
+    assert checked == 36

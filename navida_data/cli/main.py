@@ -1,33 +1,43 @@
-"""navida-data's command line: wiring of the commands, and the one-line error policy."""
+"""navida-data's command line: wiring of the commands, and the one-line error policy.
+
+A command's module is imported only when that command runs (``navida-data chunk`` imports neither
+the ingest sources with OpenCV nor the trainer's torch): :func:`main` registers the one command
+named on the command line, and everything else (``--help``, a mistyped name, ``app`` for tests)
+gets the whole app, in the same order, from :func:`build_app`.
+"""
 
 from __future__ import annotations
 
+import importlib
 import os
 import sys
+from typing import Any
 
 import typer
 
 from navida_data import __version__
-from navida_data.cli import export, ingest, report, site, stages, train
 
-app = typer.Typer(name="navida-data", help="Build NaVIDA's HPAC-chunked IDS and VLN training data.",
-                  no_args_is_help=True, pretty_exceptions_enable=False, add_completion=False)
-app.add_typer(ingest.app, name="ingest")
-app.add_typer(export.app, name="export")
-app.command("chunk", epilog="Example: navida-data chunk data/synth --p 0.7 --n 3 --seed 0")(stages.chunk)
-app.command("build-ids", epilog="Example: navida-data build-ids data/synth --embed-images")(stages.build_ids)
-app.command("build-vln", epilog="Example: navida-data build-vln data/synth --history 8")(stages.build_vln)
-app.command("build", epilog="Example: navida-data build pipelines/synthetic.toml --out shards")(stages.build)
-app.command("stats", epilog="Example: navida-data stats shards --plot stats.png")(report.stats)
-app.command("validate", epilog="Example: navida-data validate shards")(report.validate)
-app.command("inspect", epilog="Example: navida-data inspect shards --sample synth-s0-000000:ids:00:000 "
-            "--out sample.png")(report.inspect)
-app.command("report", epilog="Example: navida-data report shards --out report")(site.report)
-app.command("schemas", epilog="Example: navida-data schemas --out schemas")(report.schemas)
-app.command("train", epilog="Example: navida-data train shards --objective vln+ids --steps 200 "
-            "--out runs/ck.pt")(train.train)
-app.command("eval-nav", epilog="Example: navida-data eval-nav runs/ck.pt shards --split val_unseen")(train.eval_nav)
-app.command("eval-ids", epilog="Example: navida-data eval-ids runs/ck.pt shards --split val_unseen")(train.eval_ids)
+GROUPS: tuple[tuple[str, str], ...] = (("ingest", "navida_data.cli.ingest"), ("export", "navida_data.cli.export"))
+"""Sub-command groups: (name, module with an ``app``)."""
+
+COMMANDS: tuple[tuple[str, str, str], ...] = (
+    ("chunk", "stages:chunk", "Example: navida-data chunk data/synth --p 0.7 --n 3 --seed 0"),
+    ("build-ids", "stages:build_ids", "Example: navida-data build-ids data/synth --embed-images"),
+    ("build-vln", "stages:build_vln", "Example: navida-data build-vln data/synth --history 8"),
+    ("build", "stages:build", "Example: navida-data build pipelines/synthetic.toml --out shards"),
+    ("stats", "report:stats", "Example: navida-data stats shards --plot stats.png"),
+    ("validate", "report:validate", "Example: navida-data validate shards"),
+    ("inspect", "report:inspect", "Example: navida-data inspect shards --sample synth-s0-000000:ids:00:000 "
+     "--out sample.png"),
+    ("report", "site:report", "Example: navida-data report shards --out report"),
+    ("schemas", "report:schemas", "Example: navida-data schemas --out schemas"),
+    ("train", "train:train", "Example: navida-data train shards --objective vln+ids --steps 200 --out runs/ck.pt"),
+    ("eval-nav", "train:eval_nav", "Example: navida-data eval-nav runs/ck.pt shards --split val_unseen"),
+    ("eval-ids", "train:eval_ids", "Example: navida-data eval-ids runs/ck.pt shards --split val_unseen"),
+)
+"""Top-level commands: (name, ``module:function`` in ``navida_data.cli``, epilog), in help order."""
+
+NAMES = {name for name, _ in GROUPS} | {name for name, _, _ in COMMANDS}
 
 
 def _version(value: bool) -> None:
@@ -36,10 +46,36 @@ def _version(value: bool) -> None:
         raise typer.Exit()
 
 
-@app.callback()
 def _root(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
                                        help="Print the version and exit.")) -> None:
     """Build NaVIDA's HPAC-chunked IDS and VLN training data."""
+
+
+def build_app(only: str | None = None) -> typer.Typer:
+    """The command-line app: every command, or only the command ``only`` (the others' modules are
+    not imported)."""
+    app = typer.Typer(name="navida-data", help="Build NaVIDA's HPAC-chunked IDS and VLN training data.",
+                      no_args_is_help=True, pretty_exceptions_enable=False, add_completion=False)
+    app.callback()(_root)
+    for name, module in GROUPS:
+        if only in (None, name):
+            app.add_typer(importlib.import_module(module).app, name=name)
+    for name, target, epilog in COMMANDS:
+        if only in (None, name):
+            module, fn = target.split(":")
+            app.command(name, epilog=epilog)(getattr(importlib.import_module(f"navida_data.cli.{module}"), fn))
+    return app
+
+
+def command_of(argv: list[str]) -> str | None:
+    """The command an argument list runs (its first argument when that names a command), else None."""
+    return argv[0] if argv and argv[0] in NAMES else None
+
+
+def __getattr__(name: str) -> Any:
+    if name == "app":  # the whole app, for typer's test runner and ``python -m``
+        return build_app()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def main() -> None:
@@ -48,7 +84,7 @@ def main() -> None:
     from navida_data.errors import NavidaError
 
     try:
-        app()
+        build_app(command_of(sys.argv[1:]))()
     except (NavidaError, OSError) as e:
         if os.environ.get("NAVIDA_DEBUG"):
             raise

@@ -19,10 +19,9 @@ from navida_data.core.hpac import HPACConfig, chunk_episode, episode_rng, record
 from navida_data.core.prompts import IDS_PROMPT, SYSTEM_PROMPT
 from navida_data.core.variants import LETTERS, IdsVariant, mcq_options, mcq_prompt, noise_actions
 from navida_data.errors import ConfigError
-from navida_data.reader import ShardFrames
 from navida_data.stages.chunk import chunk_to_dict
 from navida_data.stages.runner import EngineLike, run_stage
-from navida_data.stages.samples import SampleConfig, embed_images, load_inputs, target_fields
+from navida_data.stages.samples import SampleConfig, embed_images, load_inputs, shard_frames, target_fields
 from navida_data.storage import layout
 from navida_data.storage.manifest import load_manifest
 from navida_data.storage.model import StageResult
@@ -127,7 +126,7 @@ def ids_shard(root: Path, shard: int, cfg: IDSConfig) -> tuple[dict[str, list[Fi
     hpac = None
     if cfg.variant == IdsVariant.noised:
         hpac = HPACConfig(**load_manifest(root)["stages"][layout.chunk_stage(cfg.chunking)]["config"])
-    frames = ShardFrames(root, shard, None) if cfg.embed_images else None
+    frames = shard_frames(root, shard) if cfg.embed_images else None
     schema = "ids_embedded" if cfg.embed_images else "ids"
     n = dropped = other_source = too_few = 0
     with ShardWriter(root, table, shard, schema_name=schema) as w:

@@ -5,13 +5,15 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from navida_data.core.actions import Units
 from navida_data.core.grammar import Style, SubAction, render
 from navida_data.errors import DatasetError
-from navida_data.reader import ShardFrames
 from navida_data.storage.shards import read_shard
+
+if TYPE_CHECKING:
+    from navida_data.reader import ShardFrames
 
 
 @dataclass(frozen=True)
@@ -57,6 +59,14 @@ def target_fields(chunk: dict[str, Any], units: Units, style: Style) -> dict[str
     subs = subs_of(chunk)
     return {"target_text": render(subs, units, style),
             "target": [{"action": s.action, "count": s.count} for s in subs]}
+
+
+def shard_frames(root: Path, shard: int) -> ShardFrames:
+    """The frames of one shard, read by row group (imported here: only ``--embed-images`` needs the
+    reader and its OpenCV)."""
+    from navida_data.reader import ShardFrames
+
+    return ShardFrames(root, shard, None)
 
 
 def embed_images(samples: list[dict[str, Any]], frames: ShardFrames) -> None:

@@ -14,10 +14,9 @@ from typing import Any
 from navida_data.core.actions import Units
 from navida_data.core.prompts import SYSTEM_PROMPT, vln_prompt
 from navida_data.errors import ConfigError, DatasetError
-from navida_data.reader import ShardFrames
 from navida_data.stages.chunk import row_records
 from navida_data.stages.runner import EngineLike, run_stage
-from navida_data.stages.samples import SampleConfig, embed_images, load_inputs, target_fields
+from navida_data.stages.samples import SampleConfig, embed_images, load_inputs, shard_frames, target_fields
 from navida_data.storage import layout
 from navida_data.storage.model import StageResult
 from navida_data.storage.schemas import to_table
@@ -81,7 +80,7 @@ def vln_samples(row: dict[str, Any], chunk_rows: list[dict[str, Any]], cfg: VLNC
 def vln_shard(root: Path, shard: int, cfg: VLNConfig) -> tuple[dict[str, list[FileRecord]], dict[str, int]]:
     table = cfg.config_name()
     traj, by_ep = load_inputs(root, shard, "vln", layout.stage_tables(layout.chunk_stage(cfg.chunking))[0])
-    frames = ShardFrames(root, shard, None) if cfg.embed_images else None
+    frames = shard_frames(root, shard) if cfg.embed_images else None
     schema = "vln_embedded" if cfg.embed_images else "vln"
     n = no_instruction = 0
     with ShardWriter(root, table, shard, schema_name=schema) as w:

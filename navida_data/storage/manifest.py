@@ -142,24 +142,28 @@ def _split_order(splits: set[str]) -> list[str]:
     return sorted(splits, key=lambda s: (s != "train", s))
 
 
-def card_data(m: Manifest, shard_split: dict[int, str]) -> Any:
-    """The card's metadata as :class:`huggingface_hub.DatasetCardData`: one ``datasets`` config per
-    table whose ``data_files`` map each real split (``shard_split``: the split of each shard) to its
-    own files, features from the versioned Arrow schemas via :class:`datasets.Features`, license,
-    language, task categories, size category and name.
+def card_metadata(m: Manifest, shard_split: dict[int, str] | None = None) -> dict[str, Any]:
+    """The card's YAML as a dict, in the card's key order: one ``datasets`` config per table whose
+    ``data_files`` map each real split (``shard_split``: the split of each shard) to its own files,
+    ``dataset_info`` with the features of the versioned Arrow schemas, split sizes and byte counts,
+    license, language, task categories, size category and name.
+
+    It is what :class:`huggingface_hub.DatasetCardData` with
+    ``datasets.DatasetInfosDict.to_dataset_card_data`` makes (``DatasetCardData``'s key order, one
+    ``dataset_info`` entry per config sorted by name, a single one as a mapping), built here without
+    importing either library: every stage command writes the card, and importing ``datasets`` costs
+    more than building a shard. ``tests/test_manifest.py`` checks the card byte for byte against the
+    two libraries' output.
 
     ``datasets`` keys its cache of a local directory on the card, so the sizes written here
     also make a rebuilt dataset load afresh instead of from a stale cache.
     """
-    import datasets
-    from datasets.info import DatasetInfosDict
-    from huggingface_hub import DatasetCardData
+    from navida_data.storage.schemas import card_features, get_schema
 
-    from navida_data.storage.schemas import get_schema
-
+    split_of = shard_split or {}
     stages = m.get("stages", {})
     configs: list[dict[str, Any]] = []
-    infos: dict[str, Any] = {}
+    infos: dict[str, dict[str, Any]] = {}
     samples = 0
     for table, stage in _card_configs(m):
         st = stages.get(stage)
@@ -167,43 +171,51 @@ def card_data(m: Manifest, shard_split: dict[int, str]) -> Any:
             continue
         by_split: dict[str, list[FileEntry]] = {}
         for f in st["files"][table]:
-            split = shard_split.get(layout.shard_of(Path(f["path"])), "train")
+            split = split_of.get(layout.shard_of(Path(f["path"])), "train")
             by_split.setdefault(split, []).append(f)
         if not by_split:
             continue
         order = _split_order(set(by_split))
         configs.append({"config_name": table, "data_files": [
             {"split": sp, "path": [f["path"] for f in by_split[sp]]} for sp in order]})
-        split_infos = {sp: datasets.SplitInfo(sp, num_bytes=sum(f["bytes"] for f in by_split[sp]),
-                                              num_examples=sum(f["rows"] for f in by_split[sp])) for sp in order}
+        splits: list[dict[str, Any]] = [{"name": sp, "num_bytes": sum(f["bytes"] for f in by_split[sp]),
+                                         "num_examples": sum(f["rows"] for f in by_split[sp])} for sp in order]
         size = sum(f["bytes"] for fs in by_split.values() for f in fs)
-        infos[table] = datasets.DatasetInfo(
-            features=datasets.Features.from_arrow_schema(get_schema(_schema_name(m, table))),
-            splits=datasets.SplitDict(split_infos), download_size=size, dataset_size=size, config_name=table)
+        infos[table] = {"features": card_features(get_schema(_schema_name(m, table))), "splits": splits,
+                        "download_size": size, "dataset_size": size}
         if table in ("ids", "vln"):
-            samples += sum(i.num_examples for i in split_infos.values())
+            samples += sum(sp["num_examples"] for sp in splits)
     kind = source_kind(m)
     license_id, _ = LICENSES.get(kind, ("other", ""))
-    extra: dict[str, Any] = {"license_name": f"{kind}-source-terms"} if license_id == "other" else {}
-    data = DatasetCardData(
-        **extra, license=license_id, language=["en"], task_categories=["robotics", "image-text-to-text"],
-        size_categories=[_size_category(samples)], pretty_name=f"NaVIDA training data ({kind})",
-        tags=["navida", "vision-language-navigation", "inverse-dynamics"], configs=configs)
-    DatasetInfosDict(infos).to_dataset_card_data(data)
-    return data
-
-
-def card_metadata(m: Manifest, shard_split: dict[int, str] | None = None) -> dict[str, Any]:
-    """The card's YAML as a dict (see :func:`card_data`)."""
-    out: dict[str, Any] = card_data(m, shard_split or {}).to_dict()
+    out: dict[str, Any] = {"language": ["en"], "license": license_id, "size_categories": [_size_category(samples)],
+                           "task_categories": ["robotics", "image-text-to-text"],
+                           "pretty_name": f"NaVIDA training data ({kind})"}
+    if license_id == "other":
+        out["license_name"] = f"{kind}-source-terms"
+    out["tags"] = ["navida", "vision-language-navigation", "inverse-dynamics"]
+    out["configs"] = configs
+    if len(infos) == 1:
+        ((name, info),) = infos.items()
+        out["dataset_info"] = {"config_name": name, **info}
+    elif infos:
+        out["dataset_info"] = [{"config_name": name, **infos[name]} for name in sorted(infos)]
     return out
 
 
+def card_data(m: Manifest, shard_split: dict[int, str]) -> Any:
+    """The card's metadata as :class:`huggingface_hub.DatasetCardData` (see :func:`card_metadata`)."""
+    from huggingface_hub import DatasetCardData
+
+    return DatasetCardData(**card_metadata(m, shard_split))
+
+
 def card_text(m: Manifest, shard_split: dict[int, str] | None = None) -> str:
-    from huggingface_hub import DatasetCard
+    """The dataset card (``README.md``): the YAML of :func:`card_metadata` as
+    :class:`huggingface_hub.DatasetCard` writes it, then the body."""
+    import yaml
 
     split_of = shard_split or {}
-    data = card_data(m, split_of)
+    meta = yaml.dump(card_metadata(m, split_of), sort_keys=False, allow_unicode=True).strip()
     ingest = m["stages"].get("ingest")
     counts = ingest["counts"] if ingest else {}
     rows = {t: sum(f["rows"] for f in stage_files(m, s, t))
@@ -249,8 +261,7 @@ def card_text(m: Manifest, shard_split: dict[int, str] | None = None) -> str:
         "```",
         "",
     ]
-    card = DatasetCard(f"---\n{data.to_yaml()}\n---\n\n" + "\n".join(body))
-    return str(card)
+    return f"---\n{meta}\n---\n\n" + "\n".join(body)
 
 
 def shard_splits(root: Path, m: Manifest) -> dict[int, str]:
@@ -263,7 +274,7 @@ def shard_splits(root: Path, m: Manifest) -> dict[int, str]:
         p = root / f["path"]
         if not p.exists():
             continue
-        col = pq.read_table(p, columns=["split"]).column("split").to_pylist()
+        col = pq.ParquetFile(p).read(columns=["split"]).column("split").to_pylist()  # not read_table: pyarrow.dataset
         out.setdefault(layout.shard_of(p), set()).update(str(x) for x in col)
     return {k: next(iter(v)) if len(v) == 1 else "mixed" for k, v in out.items() if v}
 

@@ -119,6 +119,53 @@ def _hf_feature(t: pa.DataType) -> Any:
     return {"dtype": dtype, "_type": "Value"}
 
 
+_DTYPES = {"double": "float64", "float": "float32", "halffloat": "float16"}
+"""pyarrow type names that ``datasets`` spells otherwise (``datasets.Value`` normalises them)."""
+
+
+def _arrow_feature(t: pa.DataType) -> Any:
+    """``datasets``' feature (in its ``to_dict`` form) for an Arrow type without feature metadata,
+    as ``datasets.features.generate_from_arrow_type`` makes it."""
+    if pa.types.is_list(t):
+        return {"feature": _arrow_feature(t.value_type), "_type": "List"}
+    if pa.types.is_struct(t):
+        return {t.field(i).name: _arrow_feature(t.field(i).type) for i in range(t.num_fields)}
+    return {"dtype": str(t), "_type": "Value"}
+
+
+def _yaml_feature(feature: Any) -> Any:
+    """One feature (``to_dict`` form) in the card's YAML form: ``datasets.Features._to_yaml_list``'s
+    rules for the features navida-data writes (Value, List, Image, struct)."""
+    _type = feature.get("_type")
+    if _type == "List":
+        inner = _yaml_feature(feature["feature"])
+        if list(inner) == ["dtype"]:
+            return {"list": inner["dtype"]}
+        if list(inner) == ["struct"]:
+            return {"list": inner["struct"]}
+        return {"list": inner}
+    if _type == "Value":
+        return {"dtype": _DTYPES.get(feature["dtype"], feature["dtype"])}
+    if _type == "Image":
+        return {"dtype": "image"}
+    if _type is not None:
+        raise SchemaError(str(_type), "no card YAML for this feature type")
+    return {"struct": [{"name": k, **_yaml_feature(v)} for k, v in feature.items()]}
+
+
+def card_features(schema: pa.Schema) -> list[dict[str, Any]]:
+    """The ``features`` list of a dataset card for ``schema``, equal to what
+    ``datasets.Features.from_arrow_schema(schema)._to_yaml_list()`` gives (a test checks it for every
+    schema), without importing ``datasets``: fields described by the schema's ``huggingface``
+    metadata take that feature, the others the one their Arrow type implies."""
+    meta: dict[str, Any] = {}
+    if schema.metadata and b"huggingface" in schema.metadata:
+        meta = json.loads(schema.metadata[b"huggingface"])["info"]["features"]
+    feats = {f.name: meta.get(f.name) or _arrow_feature(f.type) for f in schema}
+    out: list[dict[str, Any]] = _yaml_feature(feats)["struct"]
+    return out
+
+
 def _with_hf(schema: pa.Schema, name: str) -> pa.Schema:
     # datasets only trusts the feature metadata of fields that equal its own, which are nullable;
     # non-null is checked by navida-data's validator instead.

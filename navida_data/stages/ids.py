@@ -125,7 +125,7 @@ def ids_shard(root: Path, shard: int, cfg: IDSConfig) -> tuple[dict[str, list[Fi
     traj, by_ep = load_inputs(root, shard, "ids", layout.stage_tables(layout.chunk_stage(cfg.chunking))[0])
     hpac = None
     if cfg.variant == IdsVariant.noised:
-        hpac = HPACConfig(**load_manifest(root)["stages"][layout.chunk_stage(cfg.chunking)]["config"])
+        hpac = HPACConfig.from_stage_config(load_manifest(root)["stages"][layout.chunk_stage(cfg.chunking)]["config"])
     frames = shard_frames(root, shard) if cfg.embed_images else None
     schema = "ids_embedded" if cfg.embed_images else "ids"
     n = dropped = other_source = too_few = 0
@@ -155,9 +155,8 @@ def ids_shard(root: Path, shard: int, cfg: IDSConfig) -> tuple[dict[str, list[Fi
     return {table: w.records}, counts
 
 
-def run_build_ids(root: Path, cfg: IDSConfig, engine: EngineLike = None,
-        *, workers: int | None = None) -> StageResult:
-    """``workers`` is a shorthand for a local engine with that many processes. Writes the samples
-    config :meth:`IDSConfig.config_name` (``ids`` by default)."""
-    return run_stage(root, cfg.config_name(), cfg, ids_shard, engine if workers is None else workers, "build-ids",
+def run_build_ids(root: Path, cfg: IDSConfig, engine: EngineLike = None) -> StageResult:
+    """Build IDS triplets on ``engine``; writes the samples config :meth:`IDSConfig.config_name`
+    (``ids`` by default)."""
+    return run_stage(root, cfg.config_name(), cfg, ids_shard, engine, "build-ids",
                      upstream=("ingest", layout.chunk_stage(cfg.chunking)))

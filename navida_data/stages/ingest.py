@@ -22,14 +22,16 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import pyarrow as pa
+
 from navida_data.errors import ConfigError, DatasetError, InputError, NavidaError, TooManyRejects
 from navida_data.sources.base import Episode, Loaded, Source, TaskSize, single_threaded_cv2
-from navida_data.stages.engine import Engine, EngineConfig, default_workers, make_engine, tracked
+from navida_data.stages.engine import Engine, EngineConfig, make_engine, tracked
 from navida_data.storage import layout
 from navida_data.storage.dataset_dir import writing
 from navida_data.storage.manifest import load_manifest, save_manifest
 from navida_data.storage.model import IngestShardRecord, Manifest, RejectRecord, StageEntry, TrajectoryRow
-from navida_data.storage.schemas import to_table
+from navida_data.storage.schemas import get_schema, to_table
 from navida_data.storage.shards import (
     ShardWriter,
     WriterConfig,
@@ -57,10 +59,9 @@ PLAN_FILE = "plan.json"
 @dataclass(frozen=True)
 class IngestConfig:
     """strict: fail at the first bad episode; max_reject_fraction: fail when more episodes than
-    this are rejected; max_episodes and writer: shard sizes. workers: a shorthand for a local
-    engine of that many processes, used only when ``run_ingest`` is given no engine."""
+    this are rejected; max_episodes and writer: shard sizes. Where the shard jobs run is not
+    part of the config: every stage takes an engine (see :func:`navida_data.stages.engine.make_engine`)."""
 
-    workers: int = 0
     strict: bool = False
     max_reject_fraction: float = 0.01
     max_episodes: int = DEFAULT_SHARD_EPISODES
@@ -71,9 +72,6 @@ class IngestConfig:
             raise ConfigError(f"--max-reject-fraction must be in [0, 1], got {self.max_reject_fraction}")
         if self.max_episodes < 1:
             raise ConfigError(f"max_episodes must be >= 1, got {self.max_episodes}")
-
-    def resolved_workers(self) -> int:
-        return self.workers if self.workers > 0 else default_workers()
 
 
 @dataclass
@@ -185,10 +183,19 @@ class _ShardJob:
     exclude: tuple[str, ...] = ()
 
 
-def _frame_columns(ep: Episode) -> dict[str, list[Any]]:
+def _frames_table(ep: Episode) -> pa.Table:
+    """One episode's frames as a ``frames`` table: each column built as its schema field's type
+    (the same table as ``to_table`` of the columns, without the cost of ``Table.from_pydict``
+    with a schema, which was most of the Arrow time of an ingest)."""
     fs = ep.frames
-    return {"episode_id": [ep.episode_id] * len(fs), "step": [f.step for f in fs], "image": [f.image for f in fs],
-            "format": [f.format for f in fs], "width": [f.width for f in fs], "height": [f.height for f in fs]}
+    schema = get_schema("frames")
+    cols: dict[str, list[Any]] = {
+        "episode_id": [ep.episode_id] * len(fs), "step": [f.step for f in fs], "image": [f.image for f in fs],
+        "format": [f.format for f in fs], "width": [f.width for f in fs], "height": [f.height for f in fs]}
+    try:
+        return pa.Table.from_arrays([pa.array(cols[f.name], f.type) for f in schema], schema=schema)
+    except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError):  # pragma: no cover - a source bug: say what
+        return to_table(cols, "frames")
 
 
 def _ingest_shard(job: _ShardJob) -> IngestShardRecord:
@@ -227,7 +234,7 @@ def _ingest_shard(job: _ShardJob) -> IngestShardRecord:
                 seen.add(ep.episode_id)
                 rows.append(ep.row)
                 if ep.frames:
-                    frames.write(to_table(_frame_columns(ep), "frames"))
+                    frames.write(_frames_table(ep))
                     frame_rows += len(ep.frames)
                 entries += kept
             rejects.extend(_reject_record(n_input, e) for e in errors)
@@ -297,7 +304,7 @@ def _check_same_input(root: Path, m: Manifest, identity: dict[str, Any], key: st
 
 def run_ingest(source: Source, root: Path, cfg: IngestConfig, overwrite: bool = False,
                engine: Engine | EngineConfig | int | None = None) -> IngestResult:
-    """Ingest ``source`` into ``root`` on ``engine`` (default: local, ``cfg.workers``); resumes an
+    """Ingest ``source`` into ``root`` on ``engine`` (default: local, one process per core); resumes an
     interrupted ingest of the same input and config.
 
     ``root`` must be new, empty or a dataset; the whole ingest holds the dataset's writer lock (see
@@ -332,7 +339,7 @@ def _ingest_locked(source: Source, root: Path, cfg: IngestConfig,
         if rec is not None:
             records[k] = rec
     resumed = len(records)
-    eng = make_engine(engine if engine is not None else cfg.workers)
+    eng = make_engine(engine)
     _run(eng, [job(k) for k in range(len(plan)) if k not in records], records, f"ingest {source.name}")
     # a trajectory id that an earlier shard holds is a duplicate: its shard is rewritten without it
     # (rare; the same result as a single pass in input order)

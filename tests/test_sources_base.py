@@ -153,3 +153,19 @@ def test_a_header_walked_before_is_reused_only_for_frames_that_start_with_it():
     assert again == fresh and fresh[2][1] is None
     other = image(6, "jpg", 32, 24)  # another size: its own walk
     assert _jpeg_walk(other)[0] == [(32, 24, 3)] and _jpeg_walk(a) == fresh[0]
+
+
+def test_frame_dirs_listed_on_several_workers_give_the_same_plan(tmp_path, monkeypatch):
+    from navida_data.sources import base
+    from navida_data.sources.navida import NavidaConfig, NavidaSource
+    from navida_data.stages.engine import LocalEngine
+    from tests.fixtures import navida_line, write_navida
+
+    lines = [navida_line(i, f"v{i}", [1, 0]) for i in range(9)]
+    ann, images = write_navida(tmp_path / "in", lines, {f"v{i}": 2 + i % 2 for i in range(8)})  # v8: no frames
+    monkeypatch.setattr(base, "LISTING_CHUNK", 2)
+    here, pooled = NavidaSource(NavidaConfig(ann, images)), NavidaSource(NavidaConfig(ann, images))
+    pooled.list_frame_dirs(LocalEngine(2))
+    assert pooled._listings() == here._listings() and len(here._listings()) == 9
+    assert pooled.task_sizes() == here.task_sizes() and pooled.frame_fingerprints() == here.frame_fingerprints()
+    assert here.task_sizes()[8].frames == 0 and here.task_sizes()[1].frames == 3

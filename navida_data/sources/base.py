@@ -18,6 +18,7 @@ import io
 import os
 import re
 from collections.abc import Iterator
+from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -407,6 +408,14 @@ def list_dir_stats(d: Path) -> list[tuple[str, int, int]]:
     return out
 
 
+LISTING_CHUNK = 64
+"""Frame directories per listing job at least (see :meth:`PlannedSource.list_frame_dirs`)."""
+
+
+def _list_dirs(dirs: tuple[str, ...]) -> list[list[tuple[str, int, int]]]:
+    return [list_dir_stats(Path(d)) for d in dirs]
+
+
 def single_threaded_cv2() -> None:
     """Image work runs one job per core: keep OpenCV from starting its own threads in each."""
     cv2.setNumThreads(1)
@@ -455,9 +464,28 @@ class PlannedSource:
     def _listings(self) -> list[list[tuple[str, list[tuple[str, int, int]]]]]:
         """Per task, each frame directory and its listing; made once (in the planning process)."""
         if getattr(self, "_listed", None) is None:
-            self._listed = [[] if isinstance(t, Reject) else [(str(d), list_dir_stats(d)) for d in self.frame_dirs(t)]
-                            for t in self.tasks()]
+            self.list_frame_dirs()
         return self._listed
+
+    def list_frame_dirs(self, engine: Any = None) -> None:
+        """Make the listings of every task's frame directories now (once), as jobs on ``engine``
+        when it has several workers: the directories in input order, cut into contiguous chunks.
+        Listing is one ``lstat`` per frame file, most of the planning pass on large inputs; the
+        listings are the same whoever makes them."""
+        if getattr(self, "_listed", None) is not None:
+            return
+        dirs = [[] if isinstance(t, Reject) else [str(d) for d in self.frame_dirs(t)] for t in self.tasks()]
+        flat = [d for ds in dirs for d in ds]
+        workers = int(getattr(engine, "workers", 1)) if engine is not None else 1
+        if workers <= 1 or len(flat) < LISTING_CHUNK * 2:
+            listed = [list_dir_stats(Path(d)) for d in flat]
+        else:
+            size = max(LISTING_CHUNK, -(-len(flat) // (4 * workers)))
+            chunks = [tuple(flat[i:i + size]) for i in range(0, len(flat), size)]
+            with closing(engine.map(_list_dirs, chunks)) as parts:
+                listed = [x for part in parts for x in part]
+        it = iter(listed)
+        self._listed = [[(d, next(it)) for d in ds] for ds in dirs]
 
     def task_sizes(self) -> list[TaskSize]:
         """Per task, in task order: episodes, and frame files and bytes from the frame directories'

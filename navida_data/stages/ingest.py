@@ -316,6 +316,10 @@ def run_ingest(source: Source, root: Path, cfg: IngestConfig, overwrite: bool = 
 
 def _ingest_locked(source: Source, root: Path, cfg: IngestConfig,
                    engine: Engine | EngineConfig | int | None) -> IngestResult:
+    eng = make_engine(engine)
+    list_dirs = getattr(source, "list_frame_dirs", None)
+    if list_dirs is not None:  # the planning pass's listings, on the engine's workers
+        list_dirs(eng)
     identity = _identity(source, cfg)
     key = _key_of(identity)
     m = load_manifest(root, required=False)
@@ -339,7 +343,6 @@ def _ingest_locked(source: Source, root: Path, cfg: IngestConfig,
         if rec is not None:
             records[k] = rec
     resumed = len(records)
-    eng = make_engine(engine)
     _run(eng, [job(k) for k in range(len(plan)) if k not in records], records, f"ingest {source.name}")
     # a trajectory id that an earlier shard holds is a duplicate: its shard is rewritten without it
     # (rare; the same result as a single pass in input order)

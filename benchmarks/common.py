@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import resource
 import subprocess
 import sys
 import time
@@ -45,6 +46,8 @@ class Run:
     seconds: float
     max_rss_mib: float
     stdout: str
+    cpu_seconds: float = 0.0
+    """User + system CPU of the process and the workers it waited for."""
 
 
 # the CLI in this process, recording its own peak RSS at exit (with --workers 1 all work is here)
@@ -62,13 +65,16 @@ def run_cli(*args: object, env: dict[str, str] | None = None) -> Run:
     """Run ``navida-data ARGS`` in a fresh process; its wall time and peak RSS."""
     rss_file = Path(os.environ.get("TMPDIR", "/tmp")) / f"navida-bench-rss-{os.getpid()}"
     cmd = [sys.executable, "-c", _WRAPPER, *map(str, args)]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT,
                        env={**os.environ, "NAVIDA_NO_PROGRESS": "1", "NAVIDA_BENCH_RSS": str(rss_file), **(env or {})})
     dt = time.perf_counter() - t
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     if p.returncode != 0:
         cmdline = " ".join(map(str, args))
         raise RuntimeError(f"navida-data {cmdline} failed ({p.returncode}): {p.stderr.strip()[-2000:]}")
     rss = int(rss_file.read_text()) / 1024
     rss_file.unlink()
-    return Run(dt, rss, p.stdout)
+    return Run(dt, rss, p.stdout, cpu)

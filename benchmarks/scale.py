@@ -234,25 +234,36 @@ def release_loop(ann: Path, images: Path, out: Path, seed: int = 0) -> int:
     return len(samples)
 
 
-def _samples(ctx: Context, d: Path, workers: int) -> tuple[float, int, dict[str, float]]:
+def _samples(ctx: Context, d: Path, workers: int) -> tuple[float, int, dict[str, float], float]:
+    """The three sample commands on dataset ``d``: (wall s, samples, peak RSS per command, CPU s)."""
     rss = {}
-    t = 0.0
+    t = cpu = 0.0
     for cmd in (("chunk", d), ("build-ids", d), ("build-vln", d)):
         r = run_cli(*cmd, "--workers", workers)
         t += r.seconds
+        cpu += r.cpu_seconds
         rss[cmd[0]] = r.max_rss_mib
     st = _manifest(d)["stages"]
-    return t, st["ids"]["counts"]["samples"] + st["vln"]["counts"]["samples"], rss
+    return t, st["ids"]["counts"]["samples"] + st["vln"]["counts"]["samples"], rss, cpu
 
 
 def bench_samples(ctx: Context) -> list[Result]:
-    """2 (samples vs the release loop, per core), 3 (sample scaling), 6 (peak RSS vs size)."""
+    """2 (samples vs the release loop, per core), 3 (sample scaling), 6 (peak RSS vs size).
+
+    Ours is the three commands as a user runs them, each a fresh process (start-up included); the
+    release loop runs in this process. Both are timed by the wall clock (the figure) and by CPU
+    seconds (in the note: on a loaded machine CPU time is the per-core rate; the commands' CPU includes
+    the pool workers they wait for)."""
     sizes = (100, 300) if ctx.quick else (300, 500, 2000)
     compare = (100, 300) if ctx.quick else (300, 2000)  # benchmark 2's sizes; 500 is for memory only
     out: list[Result] = []
     rss: dict[int, dict[str, float]] = {}
-    one_s = 0.0
+    one_s = one_cpu = 0.0
     big = sizes[-1]
+    # start-up: the same three commands on a one-episode dataset (what no shard count can split)
+    _ingest(ctx, 1, 1, ctx.tmp / "s-1")
+    start_s, _, _, start_cpu = _samples(ctx, ctx.tmp / "s-1", 1)
+    shutil.rmtree(ctx.tmp / "s-1")
     for n in sizes:
         d = ctx.tmp / f"s1-{n}"
         if n == big and ctx.cache.get("ingest_dir") and Path(ctx.cache["ingest_dir"]).exists():
@@ -262,27 +273,34 @@ def bench_samples(ctx: Context) -> list[Result]:
             ing_rss = _ingest(ctx, n, 1, d).max_rss_mib
         if n == big:
             shutil.copytree(d, ctx.tmp / f"s2-{n}")
-        secs, count, r = _samples(ctx, d, 1)
+        secs, count, r, cpu = _samples(ctx, d, 1)
         rss[n] = {"ingest": ing_rss, **r}
         if n in compare:
             ann, images = navida_input(ctx, n)
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             ref = release_loop(ann, images, ctx.tmp / f"release-{n}.jsonl")
-            ref_s = time.perf_counter() - t
+            ref_s, ref_cpu = time.perf_counter() - t, time.process_time() - c
             ratio = (count / secs) / (ref / ref_s)
+            cpu_ratio = (count / cpu) / (ref / ref_cpu)
             out.append(Result(f"2. sample building {n} episodes, 1 worker", count / secs, "samples/s",
                               "release loop (1 process)", ref / ref_s, ratio, ">= 2x per core", ratio >= 2,
-                              note=f"ours {count} samples in {secs:.1f} s (chunk + build-ids + build-vln, three "
-                                   f"commands incl. start-up); release loop {ref} samples in {ref_s:.1f} s"))
+                              note=f"ours {count} samples in {secs:.2f} s wall / {cpu:.2f} s CPU (chunk + "
+                                   f"build-ids + build-vln, three commands incl. start-up: {start_s:.2f} s wall / "
+                                   f"{start_cpu:.2f} s CPU on one episode); release loop {ref} samples in "
+                                   f"{ref_s:.2f} s wall / {ref_cpu:.2f} s CPU; per CPU second {cpu_ratio:.2f}x"))
         if n == big:
-            one_s = secs
+            one_s, one_cpu = secs, cpu
             ctx.cache["samples_1w"] = (count, secs)
         shutil.rmtree(d)
-    secs2, _, _ = _samples(ctx, ctx.tmp / f"s2-{big}", 2)
+    secs2, _, _, cpu2 = _samples(ctx, ctx.tmp / f"s2-{big}", 2)
     ctx.cache["samples_2w_s"] = secs2
+    shards = _manifest_shards(ctx, big)
+    bound = one_s / (start_s + (one_s - start_s) / 2) if one_s > start_s else 1.0
     out.append(Result(f"3b. sample building scaling {big} episodes", one_s / secs2, "x", "1 worker (s)", one_s,
                       one_s / secs2, ">= 1.7x", one_s / secs2 >= 1.7,
-                      note=f"1 worker {one_s:.1f} s, 2 workers {secs2:.1f} s"))
+                      note=f"1 worker {one_s:.2f} s wall / {one_cpu:.2f} s CPU, 2 workers {secs2:.2f} s wall / "
+                           f"{cpu2:.2f} s CPU, {shards} shards; start-up (three commands on one episode) "
+                           f"{start_s:.2f} s does not split, so 2 workers can give at most {bound:.2f}x here"))
     shutil.rmtree(ctx.tmp / f"s2-{big}")
     lo, hi = (sizes[0], big) if ctx.quick else (500, 2000)
     for stage in ("ingest", "chunk", "build-ids", "build-vln"):
@@ -290,6 +308,11 @@ def bench_samples(ctx: Context) -> list[Result]:
         out.append(Result(f"6. peak RSS {stage} {hi} vs {lo} episodes", rss[hi][stage], "MiB",
                           f"{lo} episodes (MiB)", rss[lo][stage], ratio, "<= 1.25x", ratio <= 1.25))
     return out
+
+
+def _manifest_shards(ctx: Context, n: int) -> int:
+    d = ctx.tmp / f"s2-{n}"
+    return int(_manifest(d)["stages"]["ingest"]["num_shards"]) if d.exists() else 0
 
 
 def bench_ray(ctx: Context) -> list[Result]:

@@ -177,8 +177,9 @@ def test_sample_stage_commands_import_nothing_heavy(synth_dataset, tmp_path):
 
     d = tmp_path / "d"
     shutil.copytree(synth_dataset, d)
-    code = _WATCH.format(heavy=HEAVY)
     for args in (["chunk", d, "--seed", 7], ["build-ids", d], ["build-vln", d]):
+        # nor pandas in the sample builders (pyarrow's pa.array imports it: they build from buffers)
+        code = _WATCH.format(heavy=HEAVY + (("pandas",) if args[0] != "chunk" else ()))
         res = subprocess.run([sys.executable, "-c", code, *map(str, args), "--workers", "1"], capture_output=True,
                              text=True, env={**__import__("os").environ, "NAVIDA_NO_PROGRESS": "1"})
         assert res.returncode == 0, res.stderr

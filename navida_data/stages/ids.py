@@ -21,11 +21,18 @@ from navida_data.core.variants import LETTERS, IdsVariant, mcq_options, mcq_prom
 from navida_data.errors import ConfigError
 from navida_data.stages.chunk import chunk_to_dict
 from navida_data.stages.runner import EngineLike, run_stage
-from navida_data.stages.samples import SampleConfig, embed_images, load_inputs, shard_frames, target_fields
+from navida_data.stages.samples import (
+    SampleColumns,
+    SampleConfig,
+    chunk_subs,
+    embed_images,
+    load_inputs,
+    shard_frames,
+    target_text,
+)
 from navida_data.storage import layout
 from navida_data.storage.manifest import load_manifest
 from navida_data.storage.model import StageResult
-from navida_data.storage.schemas import to_table
 from navida_data.storage.shards import FileRecord, ShardWriter
 
 
@@ -65,26 +72,67 @@ def is_stop_only(chunk: dict[str, Any]) -> bool:
     return len(subs) == 1 and subs[0]["action"] == Action.STOP
 
 
-def ids_samples(row: dict[str, Any], chunk_rows: list[dict[str, Any]], cfg: SampleConfig) -> list[dict[str, Any]]:
-    """The IDS samples of one trajectory row from its IDS chunk rows, one per record chunked (pure)."""
-    units = Units(row["forward_m"], row["turn_deg"])
-    eid = row["episode_id"]
-    out = []
+def add_ids_samples(out: SampleColumns, row: dict[str, Any], chunk_rows: list[dict[str, Any]],
+                    cfg: SampleConfig, mcq_seed: int | None = None) -> tuple[int, int]:
+    """Append the IDS samples of one trajectory row to ``out`` from its IDS chunk rows, one per
+    record chunked, ``stop``-only chunks dropped; returns (chunks dropped, MCQ samples dropped).
+
+    With ``mcq_seed`` the samples take the MCQ form (four options, the answer a letter; options
+    drawn from the record's own chunk texts, seeded by (seed, record)); a sample with fewer than
+    3 distinct distractors is dropped."""
+    eid, source, split = row["episode_id"], row["source"], row["split"]
+    forward_m, turn_deg = row["forward_m"], row["turn_deg"]
+    Units(forward_m, turn_deg)  # checks them
+    pools: dict[tuple[str, int], list[str]] = {}
+    if mcq_seed is not None:
+        pools = {(c["source_episode_id"], c["instruction_index"]):
+                 [target_text(chunk_subs(ch), forward_m, turn_deg, cfg.style) for ch in c["chunks"]]
+                 for c in chunk_rows}
+    rngs: dict[tuple[str, int], np.random.Generator] = {}
+    col = out.cols
+    dropped = short = 0
     for k, crow in enumerate(chunk_rows):
+        rec = (crow["source_episode_id"], crow["instruction_index"])
         for c, chunk in enumerate(crow["chunks"]):
             if is_stop_only(chunk):
+                dropped += 1
                 continue
             t, n = chunk["start_step"], chunk["num_atomic"]
-            out.append({
-                "sample_id": f"{eid}:ids:{k:02d}:{c:03d}", "episode_id": eid, "source": row["source"],
-                "split": row["split"], "chunk_index": c, "start_step": t,
-                "source_episode_id": crow["source_episode_id"], "instruction_index": crow["instruction_index"],
-                "goal_step": t + n, "num_atomic": n,
-                "system_prompt": SYSTEM_PROMPT, "prompt": IDS_PROMPT, **target_fields(chunk, units, cfg.style),
-                "forward_m": units.forward_m, "turn_deg": units.turn_deg,
-                "frames": [{"episode_id": eid, "step": t}, {"episode_id": eid, "step": t + n}],
-            })
-    return out
+            subs = chunk_subs(chunk)
+            text = target_text(subs, forward_m, turn_deg, cfg.style)
+            prompt = IDS_PROMPT
+            if mcq_seed is not None:
+                rng = rngs.setdefault(rec, episode_rng(mcq_seed, "ids-mcq", record_key(*rec)))
+                got = mcq_options(text, pools[rec], rng)
+                if got is None:
+                    short += 1
+                    continue
+                prompt, text = mcq_prompt(got[0]), LETTERS[got[1]]
+            col["sample_id"].append(f"{eid}:ids:{k:02d}:{c:03d}")
+            col["episode_id"].append(eid)
+            col["source"].append(source)
+            col["split"].append(split)
+            col["chunk_index"].append(c)
+            col["start_step"].append(t)
+            col["source_episode_id"].append(rec[0])
+            col["instruction_index"].append(rec[1])
+            col["goal_step"].append(t + n)
+            col["num_atomic"].append(n)
+            col["system_prompt"].append(SYSTEM_PROMPT)
+            col["prompt"].append(prompt)
+            col["target_text"].append(text)
+            col["forward_m"].append(forward_m)
+            col["turn_deg"].append(turn_deg)
+            out.add_target(subs)
+            out.add_frames(eid, [t, t + n])
+    return dropped, short
+
+
+def ids_samples(row: dict[str, Any], chunk_rows: list[dict[str, Any]], cfg: SampleConfig) -> list[dict[str, Any]]:
+    """The IDS samples of one trajectory row as dicts (pure): :func:`add_ids_samples`' rows."""
+    out = SampleColumns("ids")
+    add_ids_samples(out, row, chunk_rows, cfg)
+    return out.row_dicts()
 
 
 def noised_chunk_rows(row: dict[str, Any], chunk_rows: list[dict[str, Any]], hpac: HPACConfig,
@@ -100,36 +148,18 @@ def noised_chunk_rows(row: dict[str, Any], chunk_rows: list[dict[str, Any]], hpa
     return out
 
 
-def mcq_samples(samples: list[dict[str, Any]], chunk_rows: list[dict[str, Any]], row: dict[str, Any],
-                cfg: IDSConfig) -> tuple[list[dict[str, Any]], int]:
-    """The MCQ form of one row's IDS samples, and how many had too few distinct distractors."""
-    units = Units(row["forward_m"], row["turn_deg"])
-    pools = {(c["source_episode_id"], c["instruction_index"]): [target_fields(ch, units, cfg.style)["target_text"]
-                                                                for ch in c["chunks"]] for c in chunk_rows}
-    out, short = [], 0
-    rngs: dict[tuple[str, int], np.random.Generator] = {}
-    for s in samples:
-        rec = (s["source_episode_id"], s["instruction_index"])
-        rng = rngs.setdefault(rec, episode_rng(cfg.seed, "ids-mcq", record_key(*rec)))
-        got = mcq_options(s["target_text"], pools[rec], rng)
-        if got is None:
-            short += 1
-            continue
-        options, pos = got
-        out.append({**s, "prompt": mcq_prompt(options), "target_text": LETTERS[pos]})
-    return out, short
-
-
 def ids_shard(root: Path, shard: int, cfg: IDSConfig) -> tuple[dict[str, list[FileRecord]], dict[str, int]]:
     table = cfg.config_name()
     traj, by_ep = load_inputs(root, shard, "ids", layout.stage_tables(layout.chunk_stage(cfg.chunking))[0])
     hpac = None
     if cfg.variant == IdsVariant.noised:
         hpac = HPACConfig.from_stage_config(load_manifest(root)["stages"][layout.chunk_stage(cfg.chunking)]["config"])
+    mcq_seed = cfg.seed if cfg.variant == IdsVariant.mcq else None
     frames = shard_frames(root, shard) if cfg.embed_images else None
     schema = "ids_embedded" if cfg.embed_images else "ids"
-    n = dropped = other_source = too_few = 0
+    dropped = other_source = too_few = 0
     with ShardWriter(root, table, shard, schema_name=schema) as w:
+        out = SampleColumns(schema, w)
         for row in traj:
             if not source_matches(row["source"], cfg.sources):
                 other_source += 1
@@ -137,17 +167,15 @@ def ids_shard(root: Path, shard: int, cfg: IDSConfig) -> tuple[dict[str, list[Fi
             crows = by_ep[row["episode_id"]]
             if hpac is not None:
                 crows = noised_chunk_rows(row, crows, hpac, cfg.seed)
-            samples = ids_samples(row, crows, cfg)
-            dropped += sum(len(c["chunks"]) for c in crows) - len(samples)
-            if cfg.variant == IdsVariant.mcq:
-                samples, short = mcq_samples(samples, crows, row, cfg)
-                too_few += short
+            start, item = len(out), len(out.frames_step)
+            stop_only, short = add_ids_samples(out, row, crows, cfg, mcq_seed)
+            dropped += stop_only
+            too_few += short
             if frames is not None:
-                embed_images(samples, frames)
-            if samples:
-                w.write(to_table(samples, schema))
-            n += len(samples)
-    counts = {"samples": n, "dropped_stop_chunks": dropped, "trajectories": len(traj)}
+                embed_images(out, start, item, frames)
+            out.end_episode()
+        out.flush()
+    counts = {"samples": out.rows, "dropped_stop_chunks": dropped, "trajectories": len(traj)}
     if cfg.sources:
         counts["trajectories_of_other_sources"] = other_source
     if cfg.variant == IdsVariant.mcq:

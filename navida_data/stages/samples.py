@@ -1,16 +1,26 @@
-"""Shared parts of the sample builders: shard inputs, frame lookup and writing."""
+"""Shared parts of the sample builders: shard inputs, frame lookup, and the shard's sample columns.
+
+A sample stage gathers a shard's samples as columns (:class:`SampleColumns`: a list per column, the
+list columns flat) and writes them in batches of episodes, each episode's rows as one write, so the
+shard files are the same as writing one table per episode.
+"""
 
 from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
+
+import pyarrow as pa
 
 from navida_data.core.actions import Units
 from navida_data.core.grammar import Style, SubAction, render
 from navida_data.errors import DatasetError
-from navida_data.storage.shards import read_shard
+from navida_data.storage import columns
+from navida_data.storage.schemas import get_schema, to_table
+from navida_data.storage.shards import ShardWriter, read_shard
 
 if TYPE_CHECKING:
     from navida_data.reader import ShardFrames
@@ -61,6 +71,119 @@ def target_fields(chunk: dict[str, Any], units: Units, style: Style) -> dict[str
             "target": [{"action": s.action, "count": s.count} for s in subs]}
 
 
+@lru_cache(maxsize=65536)
+def target_text(subs: tuple[tuple[int, int], ...], forward_m: float, turn_deg: float, style: Style) -> str:
+    """:func:`render` of a chunk's (action, count) pairs, cached: a dataset has few distinct chunks."""
+    return render([SubAction(a, c) for a, c in subs], Units(forward_m, turn_deg), style)
+
+
+def chunk_subs(chunk: dict[str, Any]) -> tuple[tuple[int, int], ...]:
+    return tuple((int(s["action"]), int(s["count"])) for s in chunk["sub_actions"])
+
+
+@lru_cache(maxsize=65536)
+def _unzip(subs: tuple[tuple[int, int], ...]) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    return tuple(a for a, _ in subs), tuple(c for _, c in subs)
+
+
+class SampleColumns:
+    """One shard's samples of schema ``schema_name`` as columns, written to ``writer`` in batches
+    of whole episodes (one write per episode, as a table per episode would be).
+
+    Scalar columns are lists in :attr:`cols`; the list columns are flat: ``target`` (sub-actions),
+    ``frames`` (frame references), ``history_steps`` and ``images``, each as row lengths and item
+    columns. A batch is written once it holds ``batch_rows`` samples or ``batch_bytes`` of images.
+    """
+
+    LISTS = ("target", "frames", "history_steps", "images")
+
+    def __init__(self, schema_name: str, writer: ShardWriter | None = None, batch_rows: int = 16384,
+                 batch_bytes: int = 64 * 2**20) -> None:
+        self.schema_name, self.schema, self.writer = schema_name, get_schema(schema_name), writer
+        self.batch_rows, self.batch_bytes = batch_rows, batch_bytes
+        self.names = [f.name for f in self.schema if f.name not in self.LISTS]
+        self.rows = 0
+        self._reset()
+
+    def _reset(self) -> None:
+        self.cols: dict[str, list[Any]] = {n: [] for n in self.names}
+        self.target_len: list[int] = []
+        self.target_action: list[int] = []
+        self.target_count: list[int] = []
+        self.frames_len: list[int] = []
+        self.frames_episode: list[str] = []
+        self.frames_step: list[int] = []
+        self.history_len: list[int] = []
+        self.history: list[int] = []
+        self.images_len: list[int] = []
+        self.images_bytes: list[bytes] = []
+        self.images_path: list[str] = []
+        self.image_bytes = 0
+        self.episode_rows: list[int] = []
+        self._episode_start = 0
+
+    def add_target(self, subs: tuple[tuple[int, int], ...]) -> None:
+        actions, counts = _unzip(subs)
+        self.target_len.append(len(subs))
+        self.target_action.extend(actions)
+        self.target_count.extend(counts)
+
+    def add_frames(self, episode_id: str, steps: list[int]) -> None:
+        self.frames_len.append(len(steps))
+        self.frames_episode.extend([episode_id] * len(steps))
+        self.frames_step.extend(steps)
+
+    def add_images(self, images: list[bytes], paths: list[str]) -> None:
+        self.images_len.append(len(images))
+        self.images_bytes.extend(images)
+        self.images_path.extend(paths)
+        self.image_bytes += sum(map(len, images))
+
+    def __len__(self) -> int:
+        return len(self.cols["sample_id"])
+
+    def end_episode(self) -> None:
+        """Close the current episode's rows; write the batch when it is full."""
+        n = len(self) - self._episode_start
+        self.episode_rows.append(n)
+        self._episode_start = len(self)
+        if len(self) >= self.batch_rows or self.image_bytes >= self.batch_bytes:
+            self.flush()
+
+    def columns(self) -> dict[str, Any]:
+        out: dict[str, Any] = dict(self.cols)
+        out["target"] = columns.Flat(self.target_len, {"action": self.target_action, "count": self.target_count})
+        out["frames"] = columns.Flat(self.frames_len, {"episode_id": self.frames_episode, "step": self.frames_step})
+        out["history_steps"] = columns.Flat(self.history_len, self.history)
+        out["images"] = columns.Flat(self.images_len, {"bytes": self.images_bytes, "path": self.images_path})
+        return {f.name: out[f.name] for f in self.schema}
+
+    def table(self) -> pa.Table:
+        """The gathered rows as a table of the schema (built from buffers; pyarrow's own conversion,
+        with its errors, for values the buffer builder does not take, such as a None)."""
+        cols = self.columns()
+        t = columns.table(cols, self.schema)
+        return t if t is not None else to_table({k: columns.pylist(v) for k, v in cols.items()}, self.schema_name)
+
+    def row_dicts(self) -> list[dict[str, Any]]:
+        """The gathered rows as dicts (for the pure per-row functions and their tests)."""
+        return columns.rows(self.columns())
+
+    def flush(self) -> None:
+        if self.writer is None or not len(self):
+            self.episode_rows = []
+            return
+        t = self.table()
+        counts = [n for n in self.episode_rows if n]
+        sizes: list[int] | list[None] = columns.slice_nbytes(t, counts) or [None] * len(counts)
+        off = 0
+        for n, size in zip(counts, sizes):
+            self.writer.write(t.slice(off, n), size)
+            off += n
+        self.rows += len(self)
+        self._reset()
+
+
 def shard_frames(root: Path, shard: int) -> ShardFrames:
     """The frames of one shard, read by row group (imported here: only ``--embed-images`` needs the
     reader and its OpenCV)."""
@@ -69,11 +192,16 @@ def shard_frames(root: Path, shard: int) -> ShardFrames:
     return ShardFrames(root, shard, None)
 
 
-def embed_images(samples: list[dict[str, Any]], frames: ShardFrames) -> None:
-    """Add each sample's ``images`` (Hugging Face ``Image`` structs) from the shard's frames."""
-    for s in samples:
-        s["images"] = [{"bytes": b, "path": f"{r['episode_id']}/frame_{r['step']}"}
-                       for r, b in zip(s["frames"], frames.get(s["frames"], s["sample_id"]))]
+def embed_images(out: SampleColumns, row: int, item: int, frames: ShardFrames) -> None:
+    """Add the ``images`` (Hugging Face ``Image`` structs) of the samples gathered since row ``row``
+    (their frame references start at item ``item``) from the shard's frames."""
+    eps, steps = out.frames_episode, out.frames_step
+    for i in range(row, len(out)):
+        n = out.frames_len[i]
+        refs = [{"episode_id": eps[j], "step": steps[j]} for j in range(item, item + n)]
+        paths = [f"{r['episode_id']}/frame_{r['step']}" for r in refs]
+        out.add_images(frames.get(refs, out.cols["sample_id"][i]), paths)
+        item += n
 
 
 def dump_config(cfg: SampleConfig) -> str:

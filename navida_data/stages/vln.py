@@ -8,6 +8,7 @@ L <= history; at t = 0 the current frame is the single history image.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -16,10 +17,17 @@ from navida_data.core.prompts import SYSTEM_PROMPT, vln_prompt
 from navida_data.errors import ConfigError, DatasetError
 from navida_data.stages.chunk import row_records
 from navida_data.stages.runner import EngineLike, run_stage
-from navida_data.stages.samples import SampleConfig, embed_images, load_inputs, shard_frames, target_fields
+from navida_data.stages.samples import (
+    SampleColumns,
+    SampleConfig,
+    chunk_subs,
+    embed_images,
+    load_inputs,
+    shard_frames,
+    target_text,
+)
 from navida_data.storage import layout
 from navida_data.storage.model import StageResult
-from navida_data.storage.schemas import to_table
 from navida_data.storage.shards import FileRecord, ShardWriter
 
 
@@ -41,20 +49,27 @@ class VLNConfig(SampleConfig):
 
 def history_steps(t: int, history: int = 8) -> list[int]:
     """History frame indices for a chunk starting at step ``t``."""
+    return list(_history(t, history))
+
+
+@lru_cache(maxsize=65536)
+def _history(t: int, history: int) -> tuple[int, ...]:
     if t == 0:
-        return [0]
+        return (0,)
     if t <= history:
-        return list(range(t))
-    return [round(i * (t - 1) / (history - 1)) for i in range(history)]
+        return tuple(range(t))
+    return tuple(round(i * (t - 1) / (history - 1)) for i in range(history))
 
 
-def vln_samples(row: dict[str, Any], chunk_rows: list[dict[str, Any]], cfg: VLNConfig) -> list[dict[str, Any]]:
-    """The VLN samples of one trajectory row: per instruction (record), one per chunk of that
-    record's own chunking (pure)."""
-    units = Units(row["forward_m"], row["turn_deg"])
-    eid = row["episode_id"]
+def add_vln_samples(out: SampleColumns, row: dict[str, Any], chunk_rows: list[dict[str, Any]],
+                    cfg: VLNConfig) -> None:
+    """Append the VLN samples of one trajectory row to ``out``: per instruction (record), one per
+    chunk of that record's own chunking."""
+    eid, source, split = row["episode_id"], row["source"], row["split"]
+    forward_m, turn_deg = row["forward_m"], row["turn_deg"]
+    Units(forward_m, turn_deg)  # checks them
     by_record = {(c["source_episode_id"], c["instruction_index"]): c["chunks"] for c in chunk_rows}
-    out = []
+    col = out.cols
     for j, (ins, rec) in enumerate(zip(row["instructions"], row_records(row))):
         chunks = by_record.get((rec.source_episode_id, rec.instruction_index))
         if chunks is None:
@@ -63,18 +78,35 @@ def vln_samples(row: dict[str, Any], chunk_rows: list[dict[str, Any]], cfg: VLNC
         prompt = vln_prompt(ins["text"])
         for c, chunk in enumerate(chunks):
             t = chunk["start_step"]
-            hist = history_steps(t, cfg.history)
-            out.append({
-                "sample_id": f"{eid}:vln:{j:02d}:{c:03d}", "episode_id": eid, "source": row["source"],
-                "split": row["split"], "chunk_index": c, "start_step": t,
-                "source_episode_id": rec.source_episode_id, "instruction_index": rec.instruction_index,
-                "instruction": ins["text"], "language": ins["language"], "history_steps": hist,
-                "num_atomic": chunk["num_atomic"], "system_prompt": SYSTEM_PROMPT, "prompt": prompt,
-                **target_fields(chunk, units, cfg.style), "forward_m": units.forward_m,
-                "turn_deg": units.turn_deg,
-                "frames": [{"episode_id": eid, "step": s} for s in hist] + [{"episode_id": eid, "step": t}],
-            })
-    return out
+            hist = _history(t, cfg.history)
+            subs = chunk_subs(chunk)
+            col["sample_id"].append(f"{eid}:vln:{j:02d}:{c:03d}")
+            col["episode_id"].append(eid)
+            col["source"].append(source)
+            col["split"].append(split)
+            col["chunk_index"].append(c)
+            col["start_step"].append(t)
+            col["source_episode_id"].append(rec.source_episode_id)
+            col["instruction_index"].append(rec.instruction_index)
+            col["instruction"].append(ins["text"])
+            col["language"].append(ins["language"])
+            col["num_atomic"].append(chunk["num_atomic"])
+            col["system_prompt"].append(SYSTEM_PROMPT)
+            col["prompt"].append(prompt)
+            col["target_text"].append(target_text(subs, forward_m, turn_deg, cfg.style))
+            col["forward_m"].append(forward_m)
+            col["turn_deg"].append(turn_deg)
+            out.history_len.append(len(hist))
+            out.history.extend(hist)
+            out.add_target(subs)
+            out.add_frames(eid, [*hist, t])
+
+
+def vln_samples(row: dict[str, Any], chunk_rows: list[dict[str, Any]], cfg: VLNConfig) -> list[dict[str, Any]]:
+    """The VLN samples of one trajectory row as dicts (pure): :func:`add_vln_samples`' rows."""
+    out = SampleColumns("vln")
+    add_vln_samples(out, row, chunk_rows, cfg)
+    return out.row_dicts()
 
 
 def vln_shard(root: Path, shard: int, cfg: VLNConfig) -> tuple[dict[str, list[FileRecord]], dict[str, int]]:
@@ -82,18 +114,20 @@ def vln_shard(root: Path, shard: int, cfg: VLNConfig) -> tuple[dict[str, list[Fi
     traj, by_ep = load_inputs(root, shard, "vln", layout.stage_tables(layout.chunk_stage(cfg.chunking))[0])
     frames = shard_frames(root, shard) if cfg.embed_images else None
     schema = "vln_embedded" if cfg.embed_images else "vln"
-    n = no_instruction = 0
+    no_instruction = 0
     with ShardWriter(root, table, shard, schema_name=schema) as w:
+        out = SampleColumns(schema, w)
         for row in traj:
             if not row["instructions"]:
                 no_instruction += 1
                 continue
-            samples = vln_samples(row, by_ep[row["episode_id"]], cfg)
+            start, item = len(out), len(out.frames_step)
+            add_vln_samples(out, row, by_ep[row["episode_id"]], cfg)
             if frames is not None:
-                embed_images(samples, frames)
-            w.write(to_table(samples, schema))
-            n += len(samples)
-    return {table: w.records}, {"samples": n, "episodes_without_instructions": no_instruction}
+                embed_images(out, start, item, frames)
+            out.end_episode()
+        out.flush()
+    return {table: w.records}, {"samples": out.rows, "episodes_without_instructions": no_instruction}
 
 
 def run_build_vln(root: Path, cfg: VLNConfig, engine: EngineLike = None) -> StageResult:

@@ -144,19 +144,21 @@ class ShardWriter:
         else:
             self.abort()
 
-    def write(self, table: pa.Table) -> None:
-        """Append rows (already cast to the schema). Roll-over happens between writes."""
+    def write(self, table: pa.Table, nbytes: int | None = None) -> None:
+        """Append rows (already cast to the schema). Roll-over happens between writes. ``nbytes``:
+        ``table.nbytes`` when the caller has it already (it sizes parts and row groups)."""
         if not table.schema.equals(self.schema, check_metadata=False):
             check_schema(table.schema, self.schema_name, f"writer for {self.table}")
         if table.num_rows == 0:
             return
+        size = table.nbytes if nbytes is None else nbytes
         if self._part_rows and (self._part_rows + table.num_rows > self.cfg.max_rows
-                                or self._part_bytes + table.nbytes > self.cfg.max_bytes):
+                                or self._part_bytes + size > self.cfg.max_bytes):
             self._finish_part()
         self._buf.append(table)
-        self._buf_bytes += table.nbytes
+        self._buf_bytes += size
         self._part_rows += table.num_rows
-        self._part_bytes += table.nbytes
+        self._part_bytes += size
         if self._buf_bytes >= self.cfg.row_group_bytes:
             self._flush()
 

@@ -46,8 +46,8 @@ class Run:
     seconds: float
     max_rss_mib: float
     stdout: str
-    cpu_seconds: float = 0.0
-    """User + system CPU of the process and the workers it waited for."""
+    cpu_s: float = 0.0
+    """User + system CPU seconds of the process and every worker it waited for."""
 
 
 # the CLI in this process, recording its own peak RSS at exit (with --workers 1 all work is here)

@@ -130,6 +130,10 @@ def _size(d: Path, tables: tuple[str, ...]) -> int:
     return sum(p.stat().st_size for t in tables for p in (d / t).glob("*.parquet"))
 
 
+INGEST_ROUNDS = 2
+"""How many times benchmark 1 measures the copy limit and each ingest (interleaved; the best counts)."""
+
+
 def bench_ingest(ctx: Context) -> list[Result]:
     """1 (ingest vs copy limit; also with the full decode check), 3 (ingest scaling), 7 (storage)."""
     n = 300 if ctx.quick else 2000
@@ -137,11 +141,22 @@ def bench_ingest(ctx: Context) -> list[Result]:
     files = _files_of(ann, images)
     nbytes = sum(p.stat().st_size for p in files)
     load = os.getloadavg()[0]
-    copy_s, _, copy_cpu = copy_limit(files, ctx.tmp / "copy.parquet")
-    (ctx.tmp / "copy.parquet").unlink()
-    one = _ingest(ctx, n, 1, ctx.tmp / f"ing1-{n}")
-    two = _ingest(ctx, n, 2, ctx.tmp / f"ing2-{n}")
+    # the copy and the two ingests, interleaved, INGEST_ROUNDS times; the best of each is compared (on a shared
+    # machine another process's burst slows one measurement, not all of them)
+    copies, ones, twos = [], [], []
+    for _ in range(INGEST_ROUNDS):
+        copies.append(copy_limit(files, ctx.tmp / "copy.parquet"))
+        (ctx.tmp / "copy.parquet").unlink()
+        for d in (ctx.tmp / f"ing1-{n}", ctx.tmp / f"ing2-{n}"):
+            shutil.rmtree(d, ignore_errors=True)
+        ones.append(_ingest(ctx, n, 1, ctx.tmp / f"ing1-{n}"))
+        twos.append(_ingest(ctx, n, 2, ctx.tmp / f"ing2-{n}"))
+    copy_s, _, copy_cpu = min(copies)
+    one, two = min(ones, key=lambda x: x.seconds), min(twos, key=lambda x: x.seconds)
     full = _ingest(ctx, n, 2, ctx.tmp / f"ingf-{n}", "local", "--verify-images", "full")
+    rounds = (f"{INGEST_ROUNDS} rounds, best of each: copy {', '.join(f'{c[0]:.1f}' for c in copies)} s; "
+              f"1 worker {', '.join(f'{x.seconds:.1f}' for x in ones)} s; "
+              f"2 workers {', '.join(f'{x.seconds:.1f}' for x in twos)} s")
     frames = _manifest(ctx.tmp / f"ing2-{n}")["stages"]["ingest"]["counts"]["frames"]
     assert frames == len(files), (frames, len(files))
     same = all(a.read_bytes() == b.read_bytes() for t in ("frames", "trajectories")
@@ -157,7 +172,7 @@ def bench_ingest(ctx: Context) -> list[Result]:
     ratio, full_ratio = (frames / two.seconds) / copy_rate, (frames / full.seconds) / copy_rate
     cpu = (f"CPU: copy {copy_cpu:.1f} s ({len(files) / copy_cpu:,.0f} frames per CPU-s), ingest 1 worker "
            f"{one.cpu_s:.1f} s ({frames / one.cpu_s:,.0f} frames per CPU-s), 2 workers {two.cpu_s:.1f} s; "
-           f"load average {load:.1f} before the run")
+           f"load average {load:.1f} before the run; {rounds}")
     return [
         Result(f"1. ingest {n} episodes, 2 workers", frames / two.seconds, "frames/s", "copy limit (read + pyarrow)",
                copy_rate, ratio, ">= 0.5x", ratio >= 0.5,

@@ -253,6 +253,8 @@ def bench_samples(ctx: Context) -> list[Result]:
     rss: dict[int, dict[str, float]] = {}
     one_s = 0.0
     big = sizes[-1]
+    memory = (sizes[0], big) if ctx.quick else (500, 2000)  # benchmark 6's sizes
+    embed_s: dict[int, float] = {}
     for n in sizes:
         d = ctx.tmp / f"s1-{n}"
         if n == big and ctx.cache.get("ingest_dir") and Path(ctx.cache["ingest_dir"]).exists():
@@ -264,6 +266,10 @@ def bench_samples(ctx: Context) -> list[Result]:
             shutil.copytree(d, ctx.tmp / f"s2-{n}")
         secs, count, r = _samples(ctx, d, 1)
         rss[n] = {"ingest": ing_rss, **r}
+        if n in memory:  # 6 only: the embedded-image builder reads frames by row group
+            r = run_cli("build-vln", d, "--embed-images", "--workers", 1)
+            rss[n]["build-vln --embed-images"] = r.max_rss_mib
+            embed_s[n] = r.seconds
         if n in compare:
             ann, images = navida_input(ctx, n)
             t = time.perf_counter()
@@ -284,11 +290,13 @@ def bench_samples(ctx: Context) -> list[Result]:
                       one_s / secs2, ">= 1.7x", one_s / secs2 >= 1.7,
                       note=f"1 worker {one_s:.1f} s, 2 workers {secs2:.1f} s"))
     shutil.rmtree(ctx.tmp / f"s2-{big}")
-    lo, hi = (sizes[0], big) if ctx.quick else (500, 2000)
-    for stage in ("ingest", "chunk", "build-ids", "build-vln"):
+    lo, hi = memory
+    for stage in ("ingest", "chunk", "build-ids", "build-vln", "build-vln --embed-images"):
         ratio = rss[hi][stage] / rss[lo][stage]
+        note = (f"{embed_s[lo]:.1f} s and {embed_s[hi]:.1f} s; frames read by row group, samples written by row group"
+                if "embed" in stage else "")
         out.append(Result(f"6. peak RSS {stage} {hi} vs {lo} episodes", rss[hi][stage], "MiB",
-                          f"{lo} episodes (MiB)", rss[lo][stage], ratio, "<= 1.25x", ratio <= 1.25))
+                          f"{lo} episodes (MiB)", rss[lo][stage], ratio, "<= 1.25x", ratio <= 1.25, note=note))
     return out
 
 

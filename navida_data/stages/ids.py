@@ -22,7 +22,7 @@ from navida_data.errors import ConfigError
 from navida_data.reader import ShardFrames
 from navida_data.stages.chunk import chunk_to_dict
 from navida_data.stages.runner import EngineLike, run_stage
-from navida_data.stages.samples import SampleConfig, embed_images, load_inputs, target_fields
+from navida_data.stages.samples import SampleConfig, embed_images, load_inputs, target_fields, writer_config
 from navida_data.storage import layout
 from navida_data.storage.manifest import load_manifest
 from navida_data.storage.model import StageResult
@@ -130,7 +130,7 @@ def ids_shard(root: Path, shard: int, cfg: IDSConfig) -> tuple[dict[str, list[Fi
     frames = ShardFrames(root, shard, None) if cfg.embed_images else None
     schema = "ids_embedded" if cfg.embed_images else "ids"
     n = dropped = other_source = too_few = 0
-    with ShardWriter(root, table, shard, schema_name=schema) as w:
+    with ShardWriter(root, table, shard, writer_config(root), schema_name=schema) as w:
         for row in traj:
             if not source_matches(row["source"], cfg.sources):
                 other_source += 1

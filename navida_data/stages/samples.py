@@ -11,7 +11,8 @@ from navida_data.core.actions import Units
 from navida_data.core.grammar import Style, SubAction, render
 from navida_data.errors import DatasetError
 from navida_data.reader import ShardFrames
-from navida_data.storage.shards import read_shard
+from navida_data.storage.manifest import load_manifest
+from navida_data.storage.shards import WriterConfig, read_shard
 
 
 @dataclass(frozen=True)
@@ -21,6 +22,15 @@ class SampleConfig:
 
     embed_images: bool = False
     style: Style = Style.navida
+
+
+def writer_config(root: Path) -> WriterConfig:
+    """Sample tables get row groups of the dataset's ``row_group_bytes`` (the ingest's writer config):
+    a sample builder then holds at most one row group of output, however big the shard (embedded
+    images repeat each frame in up to ``history + 1`` samples, so a shard's output is many times its
+    frames)."""
+    writer = load_manifest(root)["stages"]["ingest"].get("config", {}).get("writer", {})
+    return WriterConfig(row_group_bytes=int(writer.get("row_group_bytes", WriterConfig.row_group_bytes)))
 
 
 def load_inputs(root: Path, shard: int, task: str, chunks_table: str = "chunks"

@@ -17,7 +17,7 @@ from navida_data.errors import ConfigError, DatasetError
 from navida_data.reader import ShardFrames
 from navida_data.stages.chunk import row_records
 from navida_data.stages.runner import EngineLike, run_stage
-from navida_data.stages.samples import SampleConfig, embed_images, load_inputs, target_fields
+from navida_data.stages.samples import SampleConfig, embed_images, load_inputs, target_fields, writer_config
 from navida_data.storage import layout
 from navida_data.storage.model import StageResult
 from navida_data.storage.schemas import to_table
@@ -84,7 +84,7 @@ def vln_shard(root: Path, shard: int, cfg: VLNConfig) -> tuple[dict[str, list[Fi
     frames = ShardFrames(root, shard, None) if cfg.embed_images else None
     schema = "vln_embedded" if cfg.embed_images else "vln"
     n = no_instruction = 0
-    with ShardWriter(root, table, shard, schema_name=schema) as w:
+    with ShardWriter(root, table, shard, writer_config(root), schema_name=schema) as w:
         for row in traj:
             if not row["instructions"]:
                 no_instruction += 1

@@ -102,7 +102,7 @@ class IngestSection(Section):
 
 class ImageChecks(IngestSection):
     max_pixels: PosInt | None = None
-    verify_images: bool | None = None
+    verify_images: Literal["reduced", "full", "none"] | bool | None = None  # true: reduced, false: none
 
 
 class SyntheticIngest(IngestSection):
@@ -170,6 +170,7 @@ class ChunkSection(Section):
     seed: int | None = None
     shared_chunking: bool | None = None
     ids_per: Literal["record", "trajectory"] | None = None
+    generator: Literal["splitmix64", "pcg64"] | None = None
 
 
 class IDSSection(Section):

@@ -26,6 +26,9 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
+# run as a script, Python puts benchmarks/ first on the path, where benchmarks/mcap.py would shadow the
+# mcap package: the project root instead
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("NAVIDA_NO_PROGRESS", "1")
 
@@ -78,11 +81,19 @@ def main() -> None:
     console = Console()
     try:
         for mod in MODULES:
-            for fn in importlib.import_module(mod).BENCHMARKS:
+            try:
+                fns = importlib.import_module(mod).BENCHMARKS
+            except Exception as e:  # noqa: BLE001 - one module's failure must not lose the others' table
+                results.append(Result(f"{mod}: not run", None, "", note=f"import failed: {type(e).__name__}: {e}"))
+                continue
+            for fn in fns:
                 if args.only and not fn.__name__.removeprefix("bench_").startswith(args.only):
                     continue
                 console.print(f"[bold]running {fn.__name__}[/bold]")
-                results.extend(fn(ctx))
+                try:
+                    results.extend(fn(ctx))
+                except Exception as e:  # noqa: BLE001 - reported in the table, the run goes on
+                    results.append(Result(f"{fn.__name__}: failed", None, "", note=f"{type(e).__name__}: {e}"))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     header = ["benchmark", "figure", "unit", "peer / limit", "peer", "ratio", "goal", "met"]

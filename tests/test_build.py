@@ -46,6 +46,23 @@ def test_build_runs_every_stage_in_order_and_reports_each(tmp_path: Path) -> Non
     assert not (tmp_path / "d" / layout.LOCK).read_bytes()
 
 
+def test_the_engine_argument_is_the_one_every_stage_takes(tmp_path: Path) -> None:
+    from navida_data.stages.build import engine_for, run_pipeline
+    from navida_data.stages.engine import EngineConfig, LocalEngine
+    from navida_data.stages.pipeline import load_pipeline
+
+    p = tmp_path / "p.toml"
+    p.write_text(PIPELINE)
+    pl = load_pipeline(p)
+    assert engine_for(pl) == EngineConfig("local", 1)
+    assert engine_for(pl, "ray", 4) == EngineConfig("ray", 4) and engine_for(pl, workers=2).kind == "local"
+    keys = []
+    for i, eng in enumerate((EngineConfig("local", 1), 2, LocalEngine(1))):
+        run_pipeline(pl, tmp_path / f"d{i}", engine=eng)
+        keys.append(load_manifest(tmp_path / f"d{i}")["stages"]["vln"]["files"])
+    assert keys[0] == keys[1] == keys[2]
+
+
 def test_too_many_rejects_reports_the_ingest_entry_then_raises(tmp_path: Path) -> None:
     ann = tmp_path / "a.jsonl"
     ann.write_text('{"episode_id": "1", "video_id": "v", "instruction": "go", "actions": [9]}\n')

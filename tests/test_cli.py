@@ -185,3 +185,15 @@ def test_sample_stage_commands_import_nothing_heavy(synth_dataset, tmp_path):
         assert res.returncode == 0, res.stderr
         assert res.stdout.strip().splitlines()[-1] == "loaded:", (args, res.stdout)
     assert "seed" in (d / "manifest.json").read_text() and (d / "README.md").read_text().startswith("---\nlanguage:")
+
+
+def test_a_resumed_stage_says_it_wrote_no_shard(tmp_path):
+    import re
+
+    d = tmp_path / "d"
+    ok("ingest", "synthetic", "--episodes", 4, "--seed", 3, "--out", d, "--workers", 1, "--shard-episodes", 2)
+    first = ok("chunk", d, "--workers", 1)
+    again = ok("chunk", d, "--workers", 1)
+    row = r"shards written\s*\S\s*{}\b"
+    assert re.search(row.format(2), first) and "shards resumed" not in first
+    assert re.search(row.format(0), again) and re.search(r"shards resumed\s*\S\s*2\b", again)

@@ -255,6 +255,27 @@ def test_changes_names_each_changed_field():
                              "source.seed 0 -> 1"]
 
 
+def test_changes_names_another_source_kind_and_added_or_removed_inputs():
+    syn = {"source": {"source": "synthetic", "episodes": 3}, "inputs": {}, "max_episodes": 60}
+    vln = {"source": {"source": "vlnce", "episodes": "e.json.gz"}, "inputs": {"e.json.gz": "sha256:1"},
+           "max_episodes": 1000}
+    assert changes(syn, vln) == ["source 'synthetic' -> 'vlnce'"]
+    a = {"source": {"source": "navida"}, "inputs": {"a.jsonl": "sha256:1"}}
+    b = {"source": {"source": "navida"}, "inputs": {"b.jsonl": "sha256:2"}}
+    assert changes(a, b) == ["a.jsonl is no longer an input", "b.jsonl is a new input"]
+
+
+def test_refusing_another_input_names_every_stage_that_overwrite_removes(tmp_path):
+    from navida_data.core.hpac import HPACConfig
+    from navida_data.stages.chunk import run_chunk
+
+    d = tmp_path / "d"
+    run_ingest(SyntheticSource(SyntheticConfig(episodes=2, seed=1)), d, IngestConfig(), engine=1)
+    run_chunk(d, HPACConfig(n=1), 1, name="n1")
+    with pytest.raises(DatasetError, match=r"source.seed 1 -> 2\); replacing it removes its stages ingest, chunk_n1:"):
+        run_ingest(SyntheticSource(SyntheticConfig(episodes=2, seed=2)), d, IngestConfig(), engine=1)
+
+
 def test_shard_jobs_carry_no_frame_bytes(tmp_path):
     import pickle
 

@@ -90,6 +90,8 @@ def test_a_built_datasets_json_has_exactly_the_typed_keys(synth_dataset: Path) -
         _check(rec, md.ProgressRecord, f"{stage} progress")
     rec = json.loads(layout.progress_path(synth_dataset, "ingest", 0).read_text())
     _check(rec, md.IngestShardRecord, "ingest progress")
+    _check(json.loads((synth_dataset / layout.PROGRESS_DIR / "ingest" / "plan.json").read_text()), md.IngestPlan,
+           "ingest plan")
 
 
 def test_reject_records_have_exactly_the_typed_keys(tmp_path: Path) -> None:

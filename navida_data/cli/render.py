@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 from rich.console import Console
 from rich.table import Table
+
+from navida_data.storage import layout
 
 console = Console()
 BAR_WIDTH = 30
@@ -40,7 +43,9 @@ def hist_table(title: str, hist: Mapping[str, int], key: str = "value") -> Table
 
 def stage_summary(title: str, entry: Mapping[str, Any]) -> None:
     rows = dict(entry.get("counts", {}))
-    rows["shards written"] = sum(len(v) for v in entry.get("files", {}).values())
-    if entry.get("resumed_shards"):
-        rows["shards resumed"] = entry["resumed_shards"]
+    shards = {layout.shard_of(Path(f["path"])) for fs in entry.get("files", {}).values() for f in fs}
+    resumed = int(entry.get("resumed_shards", 0))
+    rows["shards written"] = len(shards) - resumed
+    if resumed:
+        rows["shards resumed"] = resumed
     console.print(kv_table(title, rows))

@@ -91,7 +91,8 @@ def build(pipeline: Annotated[Path, typer.Argument(help="Pipeline config (TOML).
                                                      "[engine] kind).")] = None) -> None:
     """Run every stage of a declarative pipeline config."""
     from navida_data.cli.ingest import print_ingest
-    from navida_data.stages.build import build as run_build
+    from navida_data.stages.build import engine_for, run_pipeline
+    from navida_data.stages.pipeline import load_pipeline
 
     def show(stage: str, entry: StageEntry, resumed: int) -> None:
         if stage == "ingest":
@@ -99,5 +100,6 @@ def build(pipeline: Annotated[Path, typer.Argument(help="Pipeline config (TOML).
         else:
             stage_summary(f"{TITLES[stage]} → {out}", {**entry, "resumed_shards": resumed})
 
-    run_build(pipeline, out, overwrite, workers, engine, on_stage=show)
+    pl = load_pipeline(pipeline)  # the whole file is validated before any work
+    run_pipeline(pl, out, overwrite, engine_for(pl, engine, workers), on_stage=show)
     console.print(f"[green]built {out}[/green] from {pipeline}")

@@ -20,6 +20,7 @@ from navida_data.stages.engine import Engine, EngineConfig, make_engine
 from navida_data.stages.ids import run_build_ids
 from navida_data.stages.ingest import IngestConfig, IngestResult, run_ingest
 from navida_data.stages.pipeline import Pipeline, load_pipeline
+from navida_data.stages.runner import EngineLike
 from navida_data.stages.vln import run_build_vln
 from navida_data.storage.dataset_dir import writing
 from navida_data.storage.manifest import load_manifest
@@ -52,12 +53,19 @@ def ingest_stage(source: Source, out: Path, cfg: IngestConfig, overwrite: bool =
     return res
 
 
-def run_pipeline(pl: Pipeline, out: Path, overwrite: bool = False, workers: int | None = None,
-                 engine: str | None = None, on_stage: OnStage | None = None) -> BuildResult:
-    """Run every stage of ``pl`` into ``out``. ``workers`` and ``engine`` override the pipeline's
-    ``[engine]`` table; a rerun resumes each stage where it stopped."""
-    eng = make_engine(replace(pl.engine, workers=pl.engine.workers if workers is None else workers,
-                              kind=pl.engine.kind if engine is None else engine))
+def engine_for(pl: Pipeline, kind: str | None = None, workers: int | None = None) -> EngineConfig:
+    """The pipeline's ``[engine]`` with ``kind`` and ``workers`` overriding it where given (what the
+    CLI's ``--engine`` and ``--workers`` do)."""
+    return replace(pl.engine, kind=pl.engine.kind if kind is None else kind,
+                   workers=pl.engine.workers if workers is None else workers)
+
+
+def run_pipeline(pl: Pipeline, out: Path, overwrite: bool = False, engine: EngineLike = None,
+                 on_stage: OnStage | None = None) -> BuildResult:
+    """Run every stage of ``pl`` into ``out`` on ``engine`` (an engine, an :class:`EngineConfig` or a
+    number of local processes, as every stage takes; default: the pipeline's ``[engine]``). A rerun
+    resumes each stage where it stopped."""
+    eng = make_engine(pl.engine if engine is None else engine)
 
     def done(stage: str, entry: StageResult) -> None:
         result.stages[stage] = entry
@@ -74,7 +82,7 @@ def run_pipeline(pl: Pipeline, out: Path, overwrite: bool = False, workers: int 
     return result
 
 
-def build(pipeline: Path, out: Path, overwrite: bool = False, workers: int | None = None,
-          engine: str | None = None, on_stage: OnStage | None = None) -> BuildResult:
+def build(pipeline: Path, out: Path, overwrite: bool = False, engine: EngineLike = None,
+          on_stage: OnStage | None = None) -> BuildResult:
     """Validate the whole pipeline file, then run it (see :func:`run_pipeline`)."""
-    return run_pipeline(load_pipeline(pipeline), out, overwrite, workers, engine, on_stage)
+    return run_pipeline(load_pipeline(pipeline), out, overwrite, engine, on_stage)

@@ -30,7 +30,7 @@ from navida_data.stages.engine import Engine, EngineConfig, make_engine, tracked
 from navida_data.storage import layout
 from navida_data.storage.dataset_dir import writing
 from navida_data.storage.manifest import load_manifest, save_manifest
-from navida_data.storage.model import IngestShardRecord, Manifest, RejectRecord, StageEntry, TrajectoryRow
+from navida_data.storage.model import IngestPlan, IngestShardRecord, Manifest, RejectRecord, StageEntry, TrajectoryRow
 from navida_data.storage.schemas import get_schema, to_table
 from navida_data.storage.shards import (
     ShardWriter,
@@ -138,20 +138,31 @@ def _key(source: Source, cfg: IngestConfig) -> str:
 
 
 def changes(before: dict[str, Any], after: dict[str, Any]) -> list[str]:
-    """What differs between two ingest identities, one phrase per changed field."""
+    """What differs between two ingest identities, one phrase per changed field (only the source
+    kind when that differs: the other fields of another source mean nothing side by side)."""
     def flat(doc: Any, prefix: str) -> dict[str, Any]:
-        if isinstance(doc, dict) and doc:
+        if isinstance(doc, dict):
             return {k: v for key, val in doc.items()
                     for k, v in flat(val, f"{prefix}.{key}" if prefix else key).items()}
         return {prefix: doc}
 
+    kinds = [(d.get("source") or {}).get("source") if isinstance(d.get("source"), dict) else None
+             for d in (before, after)]
+    if kinds[0] != kinds[1]:
+        return [f"source {kinds[0]!r} -> {kinds[1]!r}"]
     a, b = flat(before, ""), flat(after, "")
     out = []
     for k in sorted(set(a) | set(b)):
         if a.get(k) != b.get(k):
             if k.startswith("inputs."):
-                what = "frame files: names, sizes or mtimes" if k == "inputs.frames" else "contents"
-                out.append(f"{k[len('inputs.'):]} changed ({what})")
+                name = k[len("inputs."):]
+                if k not in a:
+                    out.append(f"{name} is a new input")
+                elif k not in b:
+                    out.append(f"{name} is no longer an input")
+                else:
+                    what = "frame files: names, sizes or mtimes" if name == "frames" else "contents"
+                    out.append(f"{name} changed ({what})")
             else:
                 out.append(f"{k} {a.get(k)!r} -> {b.get(k)!r}")
     return out or ["the ingest key changed"]
@@ -286,7 +297,8 @@ def _check_same_input(root: Path, m: Manifest, identity: dict[str, Any], key: st
         conf = old.get("config", {})
         before = {"source": old.get("source", {}), "inputs": old.get("inputs", {}),
                   "writer": conf.get("writer"), "max_episodes": conf.get("max_episodes")}
-        stages = [s for s in layout.STAGES if s in m["stages"]]
+        order = {s: i for i, s in enumerate(layout.STAGES)}
+        stages = sorted(m["stages"], key=lambda s: (order.get(s, len(order)), s))
         raise DatasetError(f"{root} holds a dataset ingested from another input or config "
                            f"({'; '.join(changes(before, identity))}); replacing it removes its stages "
                            f"{', '.join(stages)}: pass --overwrite to do that, or choose another --out")
@@ -299,7 +311,8 @@ def _check_same_input(root: Path, m: Manifest, identity: dict[str, Any], key: st
             raise DatasetError(f"{root} holds a partial ingest of another input or config "
                                f"({'; '.join(changes(plan.get('identity', {}), identity))}); resuming would mix "
                                f"them: pass --overwrite to start over, or choose another --out")
-    write_json_atomic(plan_path, {"key": key, "identity": identity})
+    plan_doc: IngestPlan = {"key": key, "identity": identity}
+    write_json_atomic(plan_path, plan_doc)
 
 
 def run_ingest(source: Source, root: Path, cfg: IngestConfig, overwrite: bool = False,

@@ -10,6 +10,7 @@ On disk::
 
     manifest.json                      Manifest: one StageEntry per stage run
     _progress/<stage>/shard-K.json     ProgressRecord (chunk, ids, vln) or IngestShardRecord
+    _progress/ingest/plan.json         IngestPlan: what a (partial) ingest is of, to refuse mixing
     rejects.jsonl                      one RejectRecord per rejected input episode
     trajectories/*.parquet             TrajectoryRow (with Instruction and PoseRow inside)
 """
@@ -179,3 +180,12 @@ class IngestShardRecord(TypedDict):
     rejects: list[RejectRecord]
     frameless: int
     files: Files
+
+
+class IngestPlan(TypedDict):
+    """``_progress/ingest/plan.json``, written before the first shard job: the identity (source
+    config, input fingerprints, shard sizes) and key of the ingest under way, so a rerun with other
+    input or config is refused, naming what changed, instead of mixing shards."""
+
+    key: str
+    identity: dict[str, Any]

@@ -274,6 +274,8 @@ def bench_samples(ctx: Context) -> list[Result]:
     rss: dict[int, dict[str, float]] = {}
     one_s = one_cpu = 0.0
     big = sizes[-1]
+    memory = (sizes[0], big) if ctx.quick else (500, 2000)  # benchmark 6's sizes
+    embed_s: dict[int, float] = {}
     # start-up: the same three commands on a one-episode dataset (what no shard count can split)
     _ingest(ctx, 1, 1, ctx.tmp / "s-1")
     start_s, _, _, start_cpu = _samples(ctx, ctx.tmp / "s-1", 1)
@@ -289,6 +291,10 @@ def bench_samples(ctx: Context) -> list[Result]:
             shutil.copytree(d, ctx.tmp / f"s2-{n}")
         secs, count, r, cpu = _samples(ctx, d, 1)
         rss[n] = {"ingest": ing_rss, **r}
+        if n in memory:  # 6 only: the embedded-image builder reads frames by row group
+            r = run_cli("build-vln", d, "--embed-images", "--workers", 1)
+            rss[n]["build-vln --embed-images"] = r.max_rss_mib
+            embed_s[n] = r.seconds
         if n in compare:
             ann, images = navida_input(ctx, n)
             t, c = time.perf_counter(), time.process_time()
@@ -318,11 +324,13 @@ def bench_samples(ctx: Context) -> list[Result]:
                            f"{start_s:.2f} s wall / {start_cpu:.2f} s CPU) does not split, so 2 workers can give "
                            f"at most {bound:.2f}x here"))
     shutil.rmtree(ctx.tmp / f"s2-{big}")
-    lo, hi = (sizes[0], big) if ctx.quick else (500, 2000)
-    for stage in ("ingest", "chunk", "build-ids", "build-vln"):
+    lo, hi = memory
+    for stage in ("ingest", "chunk", "build-ids", "build-vln", "build-vln --embed-images"):
         ratio = rss[hi][stage] / rss[lo][stage]
+        note = (f"{embed_s[lo]:.1f} s and {embed_s[hi]:.1f} s; frames read by row group, samples written by row group"
+                if "embed" in stage else "")
         out.append(Result(f"6. peak RSS {stage} {hi} vs {lo} episodes", rss[hi][stage], "MiB",
-                          f"{lo} episodes (MiB)", rss[lo][stage], ratio, "<= 1.25x", ratio <= 1.25))
+                          f"{lo} episodes (MiB)", rss[lo][stage], ratio, "<= 1.25x", ratio <= 1.25, note=note))
     return out
 
 

@@ -29,6 +29,7 @@ from navida_data.stages.samples import (
     load_inputs,
     shard_frames,
     target_text,
+    writer_config,
 )
 from navida_data.storage import layout
 from navida_data.storage.manifest import load_manifest
@@ -158,7 +159,7 @@ def ids_shard(root: Path, shard: int, cfg: IDSConfig) -> tuple[dict[str, list[Fi
     frames = shard_frames(root, shard) if cfg.embed_images else None
     schema = "ids_embedded" if cfg.embed_images else "ids"
     dropped = other_source = too_few = 0
-    with ShardWriter(root, table, shard, schema_name=schema) as w:
+    with ShardWriter(root, table, shard, writer_config(root), schema_name=schema) as w:
         out = SampleColumns(schema, w)
         for row in traj:
             if not source_matches(row["source"], cfg.sources):

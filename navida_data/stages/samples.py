@@ -19,8 +19,9 @@ from navida_data.core.actions import Units
 from navida_data.core.grammar import Style, SubAction, render
 from navida_data.errors import DatasetError
 from navida_data.storage import columns
+from navida_data.storage.manifest import load_manifest
 from navida_data.storage.schemas import get_schema, to_table
-from navida_data.storage.shards import ShardWriter, read_shard
+from navida_data.storage.shards import ShardWriter, WriterConfig, read_shard
 
 if TYPE_CHECKING:
     from navida_data.reader import ShardFrames
@@ -33,6 +34,15 @@ class SampleConfig:
 
     embed_images: bool = False
     style: Style = Style.navida
+
+
+def writer_config(root: Path) -> WriterConfig:
+    """Sample tables get row groups of the dataset's ``row_group_bytes`` (the ingest's writer config):
+    a sample builder then holds at most one row group of output, however big the shard (embedded
+    images repeat each frame in up to ``history + 1`` samples, so a shard's output is many times its
+    frames)."""
+    writer = load_manifest(root)["stages"]["ingest"].get("config", {}).get("writer", {})
+    return WriterConfig(row_group_bytes=int(writer.get("row_group_bytes", WriterConfig.row_group_bytes)))
 
 
 def load_inputs(root: Path, shard: int, task: str, chunks_table: str = "chunks"
@@ -100,7 +110,9 @@ class SampleColumns:
     def __init__(self, schema_name: str, writer: ShardWriter | None = None, batch_rows: int = 16384,
                  batch_bytes: int = 64 * 2**20) -> None:
         self.schema_name, self.schema, self.writer = schema_name, get_schema(schema_name), writer
-        self.batch_rows, self.batch_bytes = batch_rows, batch_bytes
+        # images held at once: no more than the writer's row group (the dataset's row_group_bytes)
+        self.batch_rows = batch_rows
+        self.batch_bytes = min(batch_bytes, writer.cfg.row_group_bytes) if writer is not None else batch_bytes
         self.names = [f.name for f in self.schema if f.name not in self.LISTS]
         self.rows = 0
         self._reset()

@@ -25,6 +25,7 @@ from navida_data.stages.samples import (
     load_inputs,
     shard_frames,
     target_text,
+    writer_config,
 )
 from navida_data.storage import layout
 from navida_data.storage.model import StageResult
@@ -115,7 +116,7 @@ def vln_shard(root: Path, shard: int, cfg: VLNConfig) -> tuple[dict[str, list[Fi
     frames = shard_frames(root, shard) if cfg.embed_images else None
     schema = "vln_embedded" if cfg.embed_images else "vln"
     no_instruction = 0
-    with ShardWriter(root, table, shard, schema_name=schema) as w:
+    with ShardWriter(root, table, shard, writer_config(root), schema_name=schema) as w:
         out = SampleColumns(schema, w)
         for row in traj:
             if not row["instructions"]:

@@ -39,6 +39,10 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
 
 NAMES = {name for name, _ in GROUPS} | {name for name, _, _ in COMMANDS}
 
+SINGLE_THREADED_BLAS = ("chunk", "build-ids", "build-vln")
+"""Commands that use no linear algebra: OpenBLAS need not start a thread per core when numpy is
+imported (about 55 ms of CPU per process, most of a small stage's start-up)."""
+
 
 def _version(value: bool) -> None:
     if value:
@@ -83,8 +87,12 @@ def main() -> None:
     exit 1; usage errors are Typer's. ``NAVIDA_DEBUG=1`` shows the traceback."""
     from navida_data.errors import NavidaError
 
+    command = command_of(sys.argv[1:])
+    if command in SINGLE_THREADED_BLAS:  # before numpy is imported; a user's own setting wins
+        for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
+            os.environ.setdefault(var, "1")
     try:
-        build_app(command_of(sys.argv[1:]))()
+        build_app(command)()
     except (NavidaError, OSError) as e:
         if os.environ.get("NAVIDA_DEBUG"):
             raise

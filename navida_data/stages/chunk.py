@@ -19,7 +19,6 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
 
 from navida_data.core.hpac import (
     TASKS,
@@ -98,6 +97,8 @@ def _list_column(table: pa.Table, name: str) -> tuple[np.ndarray, pa.Array]:
 def _shard_records(traj: pa.Table) -> tuple[np.ndarray, pa.Array, np.ndarray]:
     """:func:`row_records` of every row of a trajectories table, as columns: the records' row
     offsets, their ``source_episode_id`` (strings) and ``instruction_index`` (int32)."""
+    import pyarrow.compute as pc  # here: build-ids/build-vln import this module and need no compute
+
     eid = traj["episode_id"].combine_chunks()
     rows = len(eid)
     ins_off, ins = _list_column(traj, "instructions")
@@ -126,6 +127,8 @@ def chunk_table(traj: pa.Table, cfg: HPACConfig) -> pa.Table:
     """The ``chunks`` table of a trajectories table (columns ``episode_id``, ``source_episode_ids``,
     ``instructions``, ``actions``): the rows :func:`chunk_rows` makes, in the same order, built as
     columns. Each record keeps its own generator, so a row chunks the same in any shard."""
+    import pyarrow.compute as pc  # here: build-ids/build-vln import this module and need no compute
+
     rec_off, rec_src, rec_idx = _shard_records(traj)
     act_off, act_vals = _list_column(traj, "actions")
     actions = act_vals.to_numpy(zero_copy_only=False)
@@ -168,6 +171,8 @@ def chunk_list_array(cols: ChunkColumns) -> pa.Array:
 
 def chunk_counts(table: pa.Table, episodes: int) -> dict[str, int]:
     """The stage's counts of a shard's chunks table."""
+    import pyarrow.compute as pc  # here: build-ids/build-vln import this module and need no compute
+
     per = pc.list_value_length(table["chunks"])
     counts = {f"{t}_chunks": int(pc.sum(pc.filter(per, pc.equal(table["task"], t))).as_py() or 0) for t in TASKS}
     counts["episodes"] = episodes

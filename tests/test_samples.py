@@ -122,3 +122,11 @@ def test_build_ids_without_frames_says_so(tmp_path):
     run_chunk(tmp_path / "d", HPACConfig(), engine=1)
     with pytest.raises(DatasetError, match="has no frames, and ids samples need images"):
         run_build_ids(tmp_path / "d", IDSConfig(), engine=1)
+
+
+def test_runs_of_a_task_in_the_chunks_rows():
+    from navida_data.stages.samples import _runs
+
+    assert _runs(["vln", "ids", "ids", "vln", "vln", "ids"], "ids") == [(1, 3), (5, 6)]
+    assert _runs(["vln", "ids", "ids", "vln", "vln", "ids"], "vln") == [(0, 1), (3, 5)]
+    assert _runs([], "vln") == [] and _runs(["ids"], "vln") == []

@@ -43,8 +43,9 @@ def load_inputs(root: Path, shard: int, task: str, chunks_table: str = "chunks"
         "episode_id", "source", "split", "trajectory_id", "source_episode_ids", "instructions", "num_frames",
         "actions", "forward_m", "turn_deg"]).to_pylist()
     by_ep: dict[str, list[dict[str, Any]]] = {}
-    for c in read_shard(root, chunks_table, shard).to_pylist():
-        if c["task"] == task:
+    chunks = read_shard(root, chunks_table, shard)
+    for lo, hi in _runs(chunks.column("task").to_pylist(), task):  # only this task's rows become dicts
+        for c in chunks.slice(lo, hi - lo).to_pylist():
             by_ep.setdefault(c["episode_id"], []).append(c)
     for row in traj:
         if row["episode_id"] not in by_ep:
@@ -59,6 +60,21 @@ def load_inputs(root: Path, shard: int, task: str, chunks_table: str = "chunks"
             raise DatasetError(f"{root}: episode {row['episode_id']} has {row['num_frames']} frames for "
                                f"{len(row['actions'])} actions (expected actions + 1)")
     return traj, by_ep
+
+
+def _runs(values: list[Any], wanted: Any) -> list[tuple[int, int]]:
+    """The [lo, hi) ranges of consecutive items equal to ``wanted``."""
+    out: list[tuple[int, int]] = []
+    lo = None
+    for i, v in enumerate(values):
+        if v == wanted and lo is None:
+            lo = i
+        elif v != wanted and lo is not None:
+            out.append((lo, i))
+            lo = None
+    if lo is not None:
+        out.append((lo, len(values)))
+    return out
 
 
 def subs_of(chunk: dict[str, Any]) -> list[SubAction]:

@@ -50,11 +50,17 @@ class Run:
     """User + system CPU seconds of the process and every worker it waited for."""
 
 
-# the CLI in this process, recording its own peak RSS at exit (with --workers 1 all work is here)
+# the CLI in this process, recording its own peak RSS at exit (with --workers 1 all work is here). VmHWM,
+# not getrusage's ru_maxrss: Linux carries ru_maxrss across exec, so a process spawned by a big parent
+# (this benchmark, after the release loop held 2,000 episodes' samples) reports the parent's size
 _WRAPPER = (
-    "import atexit, os, resource, sys\n"
-    "atexit.register(lambda: open(os.environ['NAVIDA_BENCH_RSS'], 'w').write("
-    "str(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)))\n"
+    "import atexit, os, re, resource, sys\n"
+    "def _peak():\n"
+    "    try:\n"
+    "        return int(re.search(r'VmHWM:\\s+(\\d+)', open('/proc/self/status').read()).group(1))\n"
+    "    except (OSError, AttributeError):\n"
+    "        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
+    "atexit.register(lambda: open(os.environ['NAVIDA_BENCH_RSS'], 'w').write(str(_peak())))\n"
     "from navida_data.cli.main import main\n"
     "sys.argv = ['navida-data', *sys.argv[1:]]\n"
     "main()\n"

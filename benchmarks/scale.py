@@ -16,6 +16,8 @@ import os
 import random
 import re
 import shutil
+import subprocess
+import sys
 import time
 from multiprocessing import Pool
 from pathlib import Path
@@ -369,14 +371,29 @@ def bench_ray(ctx: Context) -> list[Result]:
                  '[chunk]\n[ids]\n[vln]\n')
     local = run_cli("build", p, "--out", ctx.tmp / "b-local", "--engine", "local", "--workers", 2)
     on_ray = run_cli("build", p, "--out", ctx.tmp / "b-ray", "--engine", "ray", "--workers", 2)
-    same = all((ctx.tmp / "b-local" / f).read_bytes() == (ctx.tmp / "b-ray" / f).read_bytes()
-               for f in ("manifest.json", "rejects.jsonl"))
-    shutil.rmtree(ctx.tmp / "b-local")
-    shutil.rmtree(ctx.tmp / "b-ray")
-    ratio = local.seconds / on_ray.seconds
+    # the way a cluster runs it: `ray start --head` first, the build joins it through RAY_ADDRESS
+    ray_bin = Path(sys.executable).with_name("ray")
+    port = "6391"
+    subprocess.run([str(ray_bin), "start", "--head", "--num-cpus", "2", "--port", port, "--include-dashboard",
+                    "false", "--disable-usage-stats"], check=True, capture_output=True)
+    try:
+        joined = run_cli("build", p, "--out", ctx.tmp / "b-joined", "--engine", "ray", "--workers", 2,
+                         env={"RAY_ADDRESS": f"127.0.0.1:{port}"})
+    finally:
+        subprocess.run([str(ray_bin), "stop", "--force"], capture_output=True)
+    same = all((ctx.tmp / "b-local" / f).read_bytes() == (ctx.tmp / d / f).read_bytes()
+               for f in ("manifest.json", "rejects.jsonl") for d in ("b-ray", "b-joined"))
+    for d in ("b-local", "b-ray", "b-joined"):
+        shutil.rmtree(ctx.tmp / d)
+    ratio, joined_ratio = local.seconds / on_ray.seconds, local.seconds / joined.seconds
     return [Result(f"4. Ray vs local, build of {n} episodes, 2 CPUs", on_ray.seconds, "s", "local (s)", local.seconds,
                    ratio, "within 15% (>= 0.87x)", ratio >= 1 / 1.15,
-                   note=f"Ray time includes starting a local Ray; manifests identical: {same}")]
+                   note=f"Ray time includes starting a local Ray (the build starts it and stops it); manifests "
+                        f"identical: {same}"),
+            Result(f"4b. Ray (running cluster) vs local, build of {n} episodes, 2 CPUs", joined.seconds, "s",
+                   "local (s)", local.seconds, joined_ratio, "within 15% (>= 0.87x)", joined_ratio >= 1 / 1.15,
+                   note="a Ray head started beforehand with `ray start --head --num-cpus 2`; the build joins it "
+                        "through RAY_ADDRESS, as on a cluster")]
 
 
 def _hpac_shard(actions: list[list[int]], episodes: int) -> pa.Table:

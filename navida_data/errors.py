@@ -6,6 +6,11 @@ The CLI turns any :class:`NavidaError` into one line on stderr and exit code 1; 
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from navida_data.storage.model import RejectRecord
+
 
 class NavidaError(Exception):
     """Base class of every error navida-data raises on purpose."""
@@ -63,9 +68,9 @@ class InputError(NavidaError):
     def __reduce__(self):  # type: ignore[no-untyped-def]
         return (type(self), (self.file, self.reason, self.episode, self.line, self.kind))
 
-    def to_record(self) -> dict[str, object]:
-        """The rejects.jsonl record of this error."""
-        return {"episode_id": self.episode, "file": self.file, "line": self.line,
+    def to_record(self, input_index: int) -> RejectRecord:
+        """The rejects.jsonl record of this error, for the input episode at ``input_index``."""
+        return {"input_index": input_index, "episode_id": self.episode, "file": self.file, "line": self.line,
                 "kind": self.kind, "reason": self.reason}
 
 

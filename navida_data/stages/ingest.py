@@ -248,7 +248,7 @@ def _ingest_shard(job: _ShardJob) -> IngestShardRecord:
                     frames.write(_frames_table(ep))
                     frame_rows += len(ep.frames)
                 entries += kept
-            rejects.extend(_reject_record(n_input, e) for e in errors)
+            rejects.extend(e.to_record(n_input) for e in errors)
             input_entries += res.entries
         frame_files = frames.close()
     except BaseException:
@@ -265,11 +265,6 @@ def _ingest_shard(job: _ShardJob) -> IngestShardRecord:
                         "frames": [f.to_dict() for f in frame_files]}}
     write_json_atomic(layout.progress_path(root, "ingest", job.shard), record)
     return record
-
-
-def _reject_record(input_index: int, e: InputError) -> RejectRecord:
-    return {"input_index": input_index, "episode_id": e.episode, "file": e.file, "line": e.line, "kind": e.kind,
-            "reason": e.reason}
 
 
 def _valid_record(root: Path, rec: IngestShardRecord, key: str) -> bool:

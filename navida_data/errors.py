@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from navida_data.words import plural
+
 if TYPE_CHECKING:
     from navida_data.storage.model import RejectRecord
 
@@ -81,8 +83,20 @@ class TooManyRejects(NavidaError):
         self.rejected, self.total, self.limit, self.report = rejected, total, limit, report
         frac = rejected / total if total else 1.0
         super().__init__(
-            f"{rejected} of {total} input episodes rejected ({frac:.1%} > --max-reject-fraction "
+            f"{rejected:,} of {plural(total, 'input episode')} rejected ({frac:.1%} > --max-reject-fraction "
             f"{limit:g}); reasons in {report}")
 
     def __reduce__(self):  # type: ignore[no-untyped-def]
         return (type(self), (self.rejected, self.total, self.limit, self.report))
+
+
+class WorkerDied(NavidaError):
+    """A worker process died (a signal, the out-of-memory killer) while it ran a job."""
+
+    def __init__(self, what: str, how: str) -> None:
+        self.what, self.how = what, how
+        super().__init__(f"a worker process died ({how}) while running {what}; nothing of that job was kept: "
+                         f"rerun the same command to resume from the shards already done")
+
+    def __reduce__(self):  # type: ignore[no-untyped-def]
+        return (type(self), (self.what, self.how))

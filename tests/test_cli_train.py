@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import pytest
 import torch
 from typer.testing import CliRunner
 
@@ -26,13 +27,18 @@ def test_train_then_evaluate(synth_val_dataset, tmp_path):
     assert r.exit_code == 0, r.output
     assert "loss (last 10 steps)" in r.output and ck.exists()
     r = runner.invoke(app, ["eval-nav", str(ck), str(synth_val_dataset), "--split", "val_unseen",
-                            "--max-episodes", "1", "--max-steps", "10", "--plots", str(tmp_path / "plots")])
+                            "--max-episodes", "1", "--max-steps", "10", "--plots", str(tmp_path / "plots"),
+                            "--baselines"])
     assert r.exit_code == 0, r.output
-    assert "nDTW" in r.output and "SPL" in r.output
+    assert "nDTW" in r.output and "SPL" in r.output and "fewer than 100 episodes" in " ".join(r.output.split())
+    table = [line.split("│")[1].strip() for line in r.output.splitlines() if line.count("│") > 5]
+    assert table == ["model", "oracle", "stop", "forward", "random"]
     rows = [json.loads(x) for x in (tmp_path / "ck.pt.val_unseen.nav.jsonl").read_text().splitlines()]
     assert rows and {"episode_id", "step", "text", "executed"} <= set(rows[0])
     metrics = json.loads((tmp_path / "ck.pt.val_unseen.nav.json").read_text())
     assert metrics["episodes"] == 1 and len(metrics["per_episode"]) == 1
+    assert set(metrics["baselines"]) == {"oracle", "stop", "forward", "random"}
+    assert metrics["baselines"]["stop"]["success"] == 0.0 and metrics["baselines"]["stop"]["steps"] == 1
     assert [p.name for p in (tmp_path / "plots").iterdir()] == ["synth-s0-000004-00.png"]
     r = runner.invoke(app, ["eval-ids", str(ck), str(synth_val_dataset), "--max-samples", "5"])
     assert r.exit_code == 0, r.output
@@ -49,6 +55,7 @@ def test_cli_errors_are_one_line(synth_val_dataset, tmp_path):
     assert p.returncode == 1 and p.stderr.count("\n") == 1 and "not a navida-data checkpoint" in p.stderr
 
 
+@pytest.mark.slow
 def test_a_killed_run_resumes_to_the_same_weights(synth_val_dataset, tmp_path):
     ck = tmp_path / "ck.pt"
     args = [sys.executable, "-m", "navida_data", "train", str(synth_val_dataset), "--objective", "vln+ids",

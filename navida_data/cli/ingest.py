@@ -13,14 +13,16 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import typer
 
+from navida_data.cli.help import Command, Group
 from navida_data.cli.options import (
     EngineName,
+    JsonOut,
     MaxEpisodes,
     MaxRejectFraction,
     OutDir,
@@ -28,19 +30,21 @@ from navida_data.cli.options import (
     Strict,
     Workers,
 )
-from navida_data.cli.render import console, kv_table
+from navida_data.cli.render import console, json_summary, kv_table, stage_json
 from navida_data.engine import EngineConfig, EngineLike
 from navida_data.sources import registry
 from navida_data.sources.base import Source
 from navida_data.sources.options import cli_parameters, cli_values
 from navida_data.stages.ingest import DEFAULT_SHARD_EPISODES, IngestConfig, IngestResult
 from navida_data.storage.model import StageEntry
+from navida_data.words import plural
 
 if TYPE_CHECKING:
     from navida_data.sources.mcap.source import LogPlan
 
 app = typer.Typer(help="Turn trajectories into a dataset directory (trajectories + frames).",
-                  no_args_is_help=True)
+                  no_args_is_help=True, cls=Group)
+
 
 @dataclass(frozen=True)
 class Common:
@@ -53,6 +57,9 @@ class Common:
     strict: bool = False
     max_reject_fraction: float = 0.01
     overwrite: bool = False
+    json: bool = False
+    summary: dict[str, Any] = field(default_factory=dict, compare=False)
+    """Filled by :meth:`run` with the ingest's ``--json`` summary."""
 
     def ingest_config(self) -> IngestConfig:
         return IngestConfig(max_episodes=self.shard_episodes, strict=self.strict,
@@ -60,12 +67,12 @@ class Common:
 
     def run(self, source: Source) -> IngestResult | None:
         return run_and_report(source, self.out, self.ingest_config(), self.overwrite,
-                              EngineConfig(self.engine, self.workers))
+                              EngineConfig(self.engine, self.workers), self.summary)
 
 
 COMMON: dict[str, Any] = {
     "out": OutDir, "workers": Workers, "engine": EngineName, "shard_episodes": MaxEpisodes, "strict": Strict,
-    "max_reject_fraction": MaxRejectFraction, "overwrite": Overwrite,
+    "max_reject_fraction": MaxRejectFraction, "overwrite": Overwrite, "json": JsonOut,
 }
 """Annotation of each shared option (the defaults are :class:`Common`'s)."""
 
@@ -104,28 +111,51 @@ def command(kind: str) -> Callable[..., None]:
 
     def wrapper(**kw: Any) -> None:
         common = Common(**{n: kw.pop(n) for n in COMMON})
-        src = registry.make(kind, cli_values(cls, kw))
-        plans = getattr(src, "log_plans", None)
-        if plans is not None:  # robot logs: the topics and clock each log is read with, before the work
-            print_plans(plans())
-        common.run(src)
+        with json_summary(common.json, common.summary):
+            src = registry.make(kind, cli_values(cls, kw))
+            plans = getattr(src, "log_plans", None)
+            if plans is not None:  # robot logs: the topics and clock each log is read with, before the work
+                print_plans(plans())
+            common.run(src)
 
     params = required + shared[:1] + optional + shared[1:]
     wrapper.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]
     wrapper.__annotations__ = {p.name: p.annotation for p in params}
     wrapper.__doc__ = help_text
     wrapper.__name__ = kind
-    app.command(kind, epilog=epilog)(wrapper)
+    app.command(kind, epilog=epilog, cls=Command)(wrapper)
     return wrapper
 
 
 def run_and_report(source: Source, out: Path, cfg: IngestConfig, overwrite: bool,
-                   engine: EngineLike = None) -> IngestResult | None:
-    """Run the ingest and print its summary tables, also when too many episodes were rejected."""
+                   engine: EngineLike = None, summary: dict[str, Any] | None = None) -> IngestResult | None:
+    """Run the ingest and print its summary tables, also when too many episodes were rejected;
+    ``summary`` gets its ``--json`` summary."""
     from navida_data.stages.build import ingest_stage
 
-    return ingest_stage(source, out, cfg, overwrite, engine,
-                        on_stage=lambda _, entry, resumed: print_ingest(entry, out, resumed))
+    def show(_: str, entry: StageEntry, resumed: int) -> None:
+        if summary is not None:
+            summary.update(stage_json("ingest", entry, out, resumed))
+        print_ingest(entry, out, resumed)
+
+    return ingest_stage(source, out, cfg, overwrite, engine, on_stage=show)
+
+
+def frames_line(counts: dict[str, Any]) -> str | None:
+    """How many annotated episodes came with frames, when some did not: of the input episodes the
+    filters kept (``--min-actions``, ``--languages``...), those ingested with frames, and those whose
+    frames this release does not have (``annotated_with_frames`` counts kept episodes whose
+    trajectory has frames; an episode rejected for another reason is in neither)."""
+    from navida_data.stages.ingest import FILTERED
+
+    kinds = counts.get("rejects_by_kind") or {}
+    with_frames = int(counts.get("annotated_with_frames") or 0)
+    absent = kinds.get("frames_not_released", 0) + kinds.get("missing_frames", 0)
+    considered = counts["input_episodes"] - sum(kinds.get(k, 0) for k in FILTERED)
+    if not (with_frames or absent) or with_frames >= considered:
+        return None
+    return (f"{with_frames:,} of the {plural(considered, 'annotated episode')} the filters kept were ingested "
+            f"with frames; {absent:,} {'has' if absent == 1 else 'have'} no frames in this input")
 
 
 def print_ingest(stage: StageEntry, out: Path, resumed: int = 0) -> None:
@@ -133,13 +163,16 @@ def print_ingest(stage: StageEntry, out: Path, resumed: int = 0) -> None:
     order = ("input_episodes", "ingested", "rejected", "trajectories", "frames", "annotated_with_frames",
              "trajectories_without_frames")
     rows = {k: counts[k] for k in order if k in counts}
-    rows.update({k: v for k, v in counts.items() if k not in rows and k != "rejects_by_kind"})
+    rows.update({k: v for k, v in counts.items() if k not in rows and k not in ("rejects_by_kind", "by_input")})
     rows["shards"] = stage["num_shards"]
     if resumed:
         rows["shards resumed"] = resumed
     console.print(kv_table(f"ingest → {out}", rows))
-    if counts.get("annotated_with_frames") and counts["annotated_with_frames"] < counts["input_episodes"]:
-        console.print(f"{counts['annotated_with_frames']} of {counts['input_episodes']} annotated episodes have frames")
+    line = frames_line(counts)
+    if line:
+        console.print(line)
+    for name, c in (counts.get("by_input") or {}).items():
+        console.print(kv_table(f"input {name}", c))
     kinds = counts.get("rejects_by_kind") or {}
     if kinds:
         console.print(kv_table(f"rejected input episodes by reason (details in {out / 'rejects.jsonl'})", kinds))
@@ -150,7 +183,7 @@ def print_plans(plans: list[LogPlan]) -> None:
     for p in plans:
         console.print(f"{p.log}: poses from {p.pose_topic} ({p.pose_kind}), images from "
                       f"{p.image_topic or 'nowhere (no image topic: no frames)'}, {p.clock} clock, "
-                      f"{p.messages} messages, {p.episodes} episodes", soft_wrap=True, markup=False)
+                      f"{plural(p.messages, 'message')}, {plural(p.episodes, 'episode')}", soft_wrap=True, markup=False)
         for note in p.notes:
             console.print(f"{p.log}: {note}", soft_wrap=True, markup=False)
         for prob in p.problems:

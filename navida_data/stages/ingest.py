@@ -25,14 +25,15 @@ import pyarrow as pa
 
 from navida_data.engine import EngineLike, make_engine
 from navida_data.errors import ConfigError, DatasetError, InputError, NavidaError, TooManyRejects
-from navida_data.sources.base import Episode, Loaded, Source, TaskSize
+from navida_data.sources.base import Episode, Loaded, Source, TaskSize, input_position
 from navida_data.sources.images import single_threaded_cv2
+from navida_data.sources.mixture import MixtureSource
 from navida_data.stages.runner import Job, clear_stale, publish, run_jobs, stage_key
-from navida_data.storage import columns, layout
+from navida_data.storage import columns, layout, safefs
 from navida_data.storage.dataset_dir import writing
 from navida_data.storage.manifest import load_manifest
 from navida_data.storage.model import IngestPlan, IngestShardRecord, Manifest, RejectRecord, StageEntry, TrajectoryRow
-from navida_data.storage.schemas import get_schema, to_table
+from navida_data.storage.schemas import get_schema, image_structs, to_table
 from navida_data.storage.shards import (
     FileRecord,
     ShardWriter,
@@ -41,8 +42,12 @@ from navida_data.storage.shards import (
     write_bytes_atomic,
     write_json_atomic,
 )
+from navida_data.storage.state import load_plan
+from navida_data.words import plural
 
-NOT_COUNTED_AS_REJECTS = frozenset({"filtered_language", "filtered_min_actions", "frames_not_released", "no_motion"})
+FILTERED = frozenset({"filtered_language", "filtered_min_actions", "no_motion"})
+"""Reject kinds of input episodes that a filter of the source's config left out on purpose."""
+NOT_COUNTED_AS_REJECTS = FILTERED | {"frames_not_released"}
 """Reject kinds that are selections asked for (--languages, --min-actions), known properties of
 released data (a StreamVLN entry whose frame folder was never shipped) or not episodes at all (a
 robot log's stretch without motion), not bad input: they are listed
@@ -195,6 +200,8 @@ class _ShardJob:
     strict: bool
     row_group_bytes: int
     exclude: tuple[str, ...] = ()
+    input: str | None = None
+    """The mixture input of the shard's tasks (a shard never holds two)."""
 
 
 def _frames_table(ep: Episode) -> pa.Table:
@@ -210,9 +217,10 @@ def _frames_table(ep: Episode) -> pa.Table:
     if built is not None:
         return built
     try:
-        return pa.Table.from_arrays([pa.array(cols[f.name], f.type) for f in schema], schema=schema)
+        arrays = [image_structs(cols[f.name]) if f.name == "image" else pa.array(cols[f.name], f.type) for f in schema]
+        return pa.Table.from_arrays(arrays, schema=schema)
     except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError):  # pragma: no cover - a source bug: say what
-        return to_table(cols, "frames")
+        return to_table({**cols, "image": [{"bytes": b, "path": None} for b in cols["image"]]}, "frames")
 
 
 def split_of_rows(rows: Sequence[TrajectoryRow]) -> str | None:
@@ -233,7 +241,7 @@ def _ingest_shard(root: Path, shard: int, job: _ShardJob) -> tuple[dict[str, lis
     rejects: list[RejectRecord] = []
     loaded: list[str] = []
     seen = set(job.exclude)
-    entries = input_entries = frame_rows = 0
+    entries = input_entries = frame_rows = with_frames = 0
     try:
         for i, task in enumerate(job.tasks):
             n_input = job.start + i
@@ -258,8 +266,9 @@ def _ingest_shard(root: Path, shard: int, job: _ShardJob) -> tuple[dict[str, lis
                 if ep.frames:
                     frames.write(_frames_table(ep))
                     frame_rows += len(ep.frames)
+                    with_frames += kept
                 entries += kept
-            rejects.extend(e.to_record(n_input) for e in errors)
+            rejects.extend(e.to_record(input_position(task, e, n_input)) for e in errors)
             input_entries += res.entries
         frame_files = frames.close()
     except BaseException:
@@ -270,31 +279,82 @@ def _ingest_shard(root: Path, shard: int, job: _ShardJob) -> tuple[dict[str, lis
     fields = {"input_start": job.start, "input_end": job.start + len(job.tasks),
               "episodes": [r["episode_id"] for r in rows], "loaded": loaded, "exclude": list(job.exclude),
               "frames_rows": frame_rows, "entries": entries, "input_entries": input_entries, "rejects": rejects,
+              "entries_with_frames": with_frames, "input": job.input,
               "frameless": sum(1 for r in rows if r["num_frames"] == 0), "split": split_of_rows(rows)}
     return {"trajectories": w.records, "frames": frame_files}, fields
 
 
-def _check_same_input(root: Path, m: Manifest, identity: dict[str, Any], key: str) -> None:
-    """Refuse a dataset, finished or partial, made from another input, frame files or config."""
+def _shard_input(source: Source, tasks: list[Any], span: range) -> int | None:
+    """The mixture input a shard's tasks come from (None: not a mixture, or no tasks)."""
+    if not isinstance(source, MixtureSource) or not len(span):
+        return None
+    return int(tasks[span.start].index)
+
+
+def _input_identity(source: Any, i: int, cfg: IngestConfig) -> dict[str, Any]:
+    """What a shard of mixture input ``i`` depends on: that input alone (its config and files) and
+    the shard sizes, so the shards of the other inputs stay valid when an input is added."""
+    return {"input": source.inputs[i].name, "source": source.input_config(i), "inputs": source.input_fingerprints(i),
+            "writer": asdict(cfg.writer), "max_episodes": cfg.max_episodes}
+
+
+def _extends(old: StageEntry, identity: dict[str, Any]) -> bool:
+    """Whether ``identity`` is the mixture of a finished ingest (``old``) with inputs added: every
+    earlier input unchanged (options and files), the shard sizes the same."""
+    before, after = old.get("source", {}), identity["source"]
+    if before.get("source") != "mixture" or after.get("source") != "mixture":
+        return False
+    conf = old.get("config", {})
+    if conf.get("writer") != identity["writer"] or conf.get("max_episodes") != identity["max_episodes"]:
+        return False
+    new_inputs, fps = after["inputs"], identity["inputs"]
+    for name, spec in before.get("inputs", {}).items():
+        mine = {k: v for k, v in old.get("inputs", {}).items() if k.startswith(f"{name}:")}
+        if new_inputs.get(name) != spec or mine != {k: v for k, v in fps.items() if k.startswith(f"{name}:")}:
+            return False
+    return len(new_inputs) > len(before.get("inputs", {}))
+
+
+def _by_input(source: Source, records: list[IngestShardRecord]) -> dict[str, Any]:
+    """A mixture's counts per input (``by_input``), in input order; nothing for one source."""
+    if not isinstance(source, MixtureSource):
+        return {}
+    out: dict[str, dict[str, int]] = {i.name: {"input_episodes": 0, "ingested": 0, "rejected": 0, "trajectories": 0,
+                                               "frames": 0} for i in source.inputs}
+    for r in records:
+        c = out.get(r.get("input") or "")
+        if c is None:
+            continue
+        c["input_episodes"] += r["input_entries"]
+        c["ingested"] += r["entries"]
+        c["rejected"] += len(r["rejects"])
+        c["trajectories"] += len(r["episodes"])
+        c["frames"] += r["frames_rows"]
+    return {"by_input": out}
+
+
+def _check_same_input(root: Path, m: Manifest, identity: dict[str, Any], key: str) -> bool:
+    """Refuse a dataset, finished or partial, made from another input, frame files or config; returns
+    whether the ingest extends the dataset's mixture with inputs (its shards then stay, one by one)."""
     plan_path = root / layout.PROGRESS_DIR / "ingest" / PLAN_FILE
     old = m["stages"].get("ingest")
-    if old and old.get("key") != key:
+    extends = old is not None and bool(old.get("complete")) and _extends(old, identity)
+    if old and old.get("key") != key and not extends:
         before = identity_of(old)
         order = {s: i for i, s in enumerate(layout.STAGES)}
         stages = sorted(m["stages"], key=lambda s: (order.get(s, len(order)), s))
         raise DatasetError(f"{root} holds a dataset ingested from another input or config "
                            f"({'; '.join(changes(before, identity))}); replacing it removes its stages "
                            f"{', '.join(stages)}: pass --overwrite to do that, or choose another --out")
-    try:
-        plan = json.loads(plan_path.read_text())
-    except (OSError, json.JSONDecodeError):
-        plan = None
-    if isinstance(plan, dict) and plan.get("key") != key:
+    plan = load_plan(plan_path)  # None when missing or not a valid plan: written anew below
+    of_old = extends and old is not None and plan is not None and plan["key"] == old["key"]
+    if plan is not None and plan["key"] != key and not of_old:
         raise DatasetError(f"{root} holds a partial ingest of another input or config "
-                           f"({'; '.join(changes(plan.get('identity', {}), identity))}); resuming would mix "
+                           f"({'; '.join(changes(plan['identity'], identity))}); resuming would mix "
                            f"them: pass --overwrite to start over, or choose another --out")
     plan_doc: IngestPlan = {"key": key, "identity": identity}
     write_json_atomic(plan_path, plan_doc)
+    return extends
 
 
 def run_ingest(source: Source, root: Path, cfg: IngestConfig, overwrite: bool = False,
@@ -317,25 +377,29 @@ def _ingest_locked(source: Source, root: Path, cfg: IngestConfig, engine: Engine
     identity = _identity(source, cfg)
     key = stage_key(identity)
     m = load_manifest(root, required=False)
-    _check_same_input(root, m, identity, key)
-    clear_stale(root, m, "ingest", key)
+    extends = _check_same_input(root, m, identity, key)
+    clear_stale(root, m, "ingest", key, keep_own=extends)
     remove_stale_tmp(root, layout.STAGE_TABLES["ingest"])
     tasks = list(source.iter_tasks())
     sizes_of = getattr(source, "task_sizes", None)
     sizes: list[TaskSize] = sizes_of() if sizes_of is not None else [TaskSize() for _ in tasks]
     plan = plan_shards(sizes, cfg.max_episodes, cfg.writer.max_bytes, cfg.writer.max_rows)
     for stale in sorted((root / layout.PROGRESS_DIR / "ingest").glob("shard-*.json"))[len(plan):]:
-        stale.unlink()
+        safefs.unlink(stale)
+
+    inputs = [_shard_input(source, tasks, span) for span in plan]
+    keys = [key if i is None else stage_key(_input_identity(source, i, cfg)) for i in inputs]
 
     def jobs(excludes: Sequence[tuple[str, ...] | None]) -> list[Job]:
         out = []
-        for k, (span, ex) in enumerate(zip(plan, excludes)):
+        for k, (span, ex, i) in enumerate(zip(plan, excludes, inputs)):
             expect: tuple[tuple[str, Any], ...] = (("input_start", span.start), ("input_end", span.stop))
             if ex is not None:
                 expect += (("exclude", list(ex)),)
+            name = source.inputs[i].name if i is not None and isinstance(source, MixtureSource) else None
             params = _ShardJob(span.start, tuple(tasks[span.start:span.stop]), source, cfg.strict,
-                               cfg.writer.row_group_bytes, ex or ())
-            out.append(Job(root, "ingest", k, key, params, _ingest_shard, expect))
+                               cfg.writer.row_group_bytes, ex or (), name)
+            out.append(Job(root, "ingest", k, keys[k], params, _ingest_shard, expect))
         return out
 
     desc = f"ingest {source.name}"
@@ -365,10 +429,11 @@ def _finish(root: Path, source: Source, cfg: IngestConfig, key: str, records: li
     result = IngestResult(n_input, ingested, len(rejects), len(records),
                           sum(r["frames_rows"] for r in records), rejects, reasons, resumed,
                           sum(r.get("frameless", 0) for r in records))
+    if n_input == 0:
+        raise InputError(", ".join(input_fingerprints(source)) or source.name,
+                         "nothing to ingest: the input holds no episodes", kind="empty_input")
     if n_input != ingested + len(rejects):  # pragma: no cover - an internal invariant
         raise NavidaError(f"ingest counts do not add up: {n_input} != {ingested} + {len(rejects)}")
-    absent = reasons.get("missing_frames", 0) + reasons.get("frames_not_released", 0)
-    frames_expected = bool(result.frames) or absent > 0
     exceeded = n_input > 0 and len(counted) / n_input > cfg.max_reject_fraction
     entry: StageEntry = {
         "complete": not exceeded, "key": key, "source": source.config(), "inputs": input_fingerprints(source),
@@ -376,17 +441,17 @@ def _finish(root: Path, source: Source, cfg: IngestConfig, key: str, records: li
         "num_shards": len(records), "shard_splits": [r.get("split") for r in records],
         "counts": {"input_episodes": n_input, "ingested": ingested, "rejected": len(rejects),
                    "trajectories": sum(len(r["episodes"]) for r in records),
-                   "annotated_with_frames": n_input - absent if frames_expected else 0,
+                   "annotated_with_frames": sum(r.get("entries_with_frames", 0) for r in records),
                    "frames": result.frames, "trajectories_without_frames": result.trajectories_without_frames,
-                   "rejects_by_kind": dict(sorted(reasons.items()))},
+                   "rejects_by_kind": dict(sorted(reasons.items())), **_by_input(source, records)},
         "files": {t: [f for rec in records for f in rec["files"][t]] for t in layout.STAGE_TABLES["ingest"]},
     }
     log_report = getattr(source, "log_report", None)
     if log_report is not None:
         entry["logs"] = log_report()
     if exceeded:
-        entry["incomplete_reason"] = (f"{len(counted)} of {n_input} input episodes were rejected, more than "
-                                      f"--max-reject-fraction {cfg.max_reject_fraction:g} allows; reasons in "
+        entry["incomplete_reason"] = (f"{len(counted):,} of {plural(n_input, 'input episode')} were rejected, more "
+                                      f"than --max-reject-fraction {cfg.max_reject_fraction:g} allows; reasons in "
                                       f"{layout.REJECTS}")
     m["stages"]["ingest"] = entry  # stale downstream stages were cleared before the run
     publish(root, m)

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import shutil
 from collections.abc import Callable, Mapping, Sequence
 from contextlib import closing
 from dataclasses import asdict, dataclass, is_dataclass
@@ -23,12 +22,13 @@ from pathlib import Path
 from typing import Any
 
 from navida_data.engine import Engine, EngineLike, make_engine, tracked
-from navida_data.storage import layout
+from navida_data.storage import layout, safefs
 from navida_data.storage.card import write_card
 from navida_data.storage.dataset_dir import dataset_lock
 from navida_data.storage.manifest import load_manifest, require_stage, save_manifest, shard_ids
 from navida_data.storage.model import Manifest, ProgressRecord, StageEntry, StageResult
 from navida_data.storage.shards import FileRecord, file_matches, remove_shard_files, remove_stale_tmp, write_json_atomic
+from navida_data.storage.state import load_ingest_record, load_progress
 
 ShardFn = Callable[[Path, int, Any], tuple[dict[str, list[FileRecord]], dict[str, int]]]
 """A sample stage's shard function: (root, shard, config) -> (files per table, counts)."""
@@ -78,16 +78,16 @@ def _run_job(job: Job) -> dict[str, Any]:
 
 
 def kept_record(job: Job) -> dict[str, Any] | None:
-    """The shard's progress record if the job accepts it and its files are on disk unchanged."""
-    try:
-        rec = json.loads(layout.progress_path(job.root, job.stage, job.shard).read_text())
-    except (OSError, ValueError):  # absent, unreadable, not UTF-8 or not JSON: not a record
-        return None
-    if not isinstance(rec, dict) or not job.accepts(rec):
+    """The shard's progress record if it is a valid record (:mod:`navida_data.storage.state`: absent,
+    unreadable, not JSON or not of the record's model is no record), the job accepts it and its files
+    are on disk unchanged."""
+    path = layout.progress_path(job.root, job.stage, job.shard)
+    rec: Mapping[str, Any] | None = load_ingest_record(path) if job.stage == "ingest" else load_progress(path)
+    if rec is None or rec["shard"] != job.shard or not job.accepts(rec):
         return None
     if not all(file_matches(job.root, f) for fs in rec["files"].values() for f in fs):
         return None
-    return rec
+    return dict(rec)
 
 
 def run_jobs(jobs: Sequence[Job], engine: Engine, desc: str, known: Mapping[int, dict[str, Any]] | None = None,
@@ -118,19 +118,21 @@ def clear_stage(root: Path, stage: str, stages: Mapping[str, StageEntry] | None 
 
 def _remove_outputs(root: Path, stage: str) -> None:
     for t in layout.stage_tables(stage):
-        shutil.rmtree(root / t, ignore_errors=True)
-    shutil.rmtree(root / layout.PROGRESS_DIR / stage, ignore_errors=True)
+        safefs.remove_tree(root / t)
+    safefs.remove_tree(root / layout.PROGRESS_DIR / stage)
 
 
-def clear_stale(root: Path, m: Manifest, stage: str, key: str) -> bool:
+def clear_stale(root: Path, m: Manifest, stage: str, key: str, keep_own: bool = False) -> bool:
     """The one clearing rule, before a stage runs with ``key``: when the stage's recorded key is
     another, the stage and everything downstream of it (named stages included) lose their files,
     progress records and manifest entries; else only the downstream stages recorded as built on
-    another key of it do. Returns whether anything was cleared (the manifest is then saved; the
-    dataset card is written once, by :func:`publish` when the stage ends)."""
+    another key of it do. ``keep_own``: the stage keeps its own outputs even under another key (a
+    mixture extended with inputs: its shards are checked one by one against their inputs' keys).
+    Returns whether anything was cleared (the manifest is then saved; the dataset card is written
+    once, by :func:`publish` when the stage ends)."""
     stages = m["stages"]
     old = stages.get(stage)
-    if old is not None and old.get("key") != key:
+    if old is not None and old.get("key") != key and not keep_own:
         gone: tuple[str, ...] = (stage, *layout.downstream(stage, stages))
     else:
         gone = tuple(s for s in layout.downstream(stage, stages)

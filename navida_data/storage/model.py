@@ -158,6 +158,9 @@ class RejectRecord(TypedDict):
     """One line of ``rejects.jsonl``: where the rejected input episode was and why."""
 
     input_index: int
+    """0-based position of the episode among the episodes (records) of ``file``, the input it was
+    read from (``line`` is the 1-based line of a JSON Lines file); for the synthetic world and robot
+    logs, which have no input records, the episode's 0-based position in the source's order."""
     episode_id: str | None
     file: str | None
     line: int | None
@@ -187,6 +190,10 @@ class IngestShardRecord(TypedDict):
     frameless: int
     split: NotRequired[str | None]
     """The split of the shard's trajectories (``mixed`` for several, None when it has none)."""
+    entries_with_frames: int
+    """Input episodes kept in trajectories that have frames."""
+    input: NotRequired[str | None]
+    """The mixture input the shard's episodes come from (None: one source)."""
     files: Files
 
 

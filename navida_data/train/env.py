@@ -9,9 +9,12 @@ Kinematics: FORWARD moves 0.25 m along the heading, TURN_LEFT/RIGHT turn 15 degr
 own units), STOP ends the episode. Collision: a forward step whose end point (a disc of
 ``AGENT_RADIUS_M``) overlaps a wall or a landmark is not taken; the agent stays where it is, as
 VLN-CE's simulator without sliding. The episode also ends after ``max_steps`` atomic actions (500,
-VLN-CE's limit). Distances to the goal are geodesic on the floor plan's free cells (8-connected, on
-the 0.25 m grid, plus the straight line to the nearest such cell's centre), as VLN-CE's
-``DistanceToGoal`` measures them on the navmesh.
+VLN-CE's limit). Distances to the goal are geodesic under these same motion and collision rules
+(:class:`navida_data.world.geodesic.DistanceField`), as VLN-CE's ``DistanceToGoal`` measures them on the
+navmesh; the episode's ``geodesic_m`` (SPL's shortest-path length) is the shortest forward-step path that
+ends within 0.25 m of the goal, as the reference planner's do (:func:`navida_data.world.geodesic.geodesic_m`),
+so never longer than the gt path; the environment computes it from the floor plan
+(:func:`episode_geodesic_m`), whatever the dataset stored.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import json
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -29,12 +33,11 @@ from navida_data.errors import DatasetError
 from navida_data.storage.manifest import load_manifest, shard_ids
 from navida_data.storage.shards import read_shard
 from navida_data.train.metrics import EpisodeMetrics, dedup, episode_metrics
-from navida_data.world.floorplan import CELL_M
-from navida_data.world.planner import geodesic
+from navida_data.world.geodesic import AGENT_RADIUS_M, DistanceField, blocked, geodesic_m
 from navida_data.world.scene import check_render_version, load_scene
 
 MAX_STEPS = 500
-AGENT_RADIUS_M = 0.1
+__all__ = ["AGENT_RADIUS_M", "MAX_STEPS", "NavEnv", "NavEpisode", "iter_episodes"]
 VIEW_CACHE = 512
 
 
@@ -90,6 +93,28 @@ def iter_episodes(root: Path, split: str) -> Iterator[NavEpisode]:
         raise DatasetError(f"{root}: no trajectories of split {split!r}")
 
 
+def episode_geodesic_m(episode: NavEpisode) -> float:
+    """The episode's shortest-path length under the environment's rules, computed here from its floor plan
+    (not read from the dataset, so a dataset built by an older version is scored the same way)."""
+    gx, _, gz = episode.goal
+    u = episode.units
+    bound = sum(a == Action.FORWARD for a in episode.gt_actions)
+    return _geodesic(episode.scene_id, episode.start.x, episode.start.z, episode.start.yaw, gx, gz, u.forward_m,
+                     u.turn_deg, bound)
+
+
+@lru_cache(maxsize=256)
+def _geodesic(scene_id: str, x: float, z: float, yaw: float, gx: float, gz: float, forward_m: float,
+              turn_deg: float, bound: int) -> float:
+    return geodesic_m(load_scene(scene_id)[0].grid, (x, z), yaw, (gx, gz), forward_m, turn_deg, bound_steps=bound)
+
+
+@lru_cache(maxsize=64)
+def _goal_field(scene_id: str, gx: float, gz: float, yaw: float, forward_m: float, turn_deg: float) -> DistanceField:
+    """One field per (scene, goal, heading set): every policy evaluated on an episode shares it."""
+    return DistanceField(load_scene(scene_id)[0].grid, (gx, gz), yaw, forward_m, turn_deg)
+
+
 class NavEnv:
     """One episode at a time: ``reset`` then ``step`` until ``done``."""
 
@@ -98,7 +123,9 @@ class NavEnv:
         self.max_steps = max_steps
         self.plan, _walkable, self.renderer = load_scene(episode.scene_id)
         gx, _, gz = episode.goal
-        self._goal_field = geodesic(self.plan.grid == 0, (int(gz // CELL_M), int(gx // CELL_M)))
+        u = episode.units
+        self._goal_field = _goal_field(episode.scene_id, gx, gz, episode.start.yaw % math.radians(u.turn_deg),
+                                       u.forward_m, u.turn_deg)
         self._views: dict[tuple[float, float, float], bytes] = {}
         self.reset()
 
@@ -130,32 +157,11 @@ class NavEnv:
         return view
 
     def distance_to_goal(self) -> float:
-        """Geodesic distance (m) to the goal: over the free cells around the agent (3x3), the cell's
-        geodesic distance to the goal's cell plus the straight line from the agent to that cell's centre
-        (so it changes with every move); Euclidean if no such cell reaches the goal."""
-        x, z = self.pose.x, self.pose.z
-        r0, c0 = int(z // CELL_M), int(x // CELL_M)
-        rows, cols = self._goal_field.shape
-        best = math.inf
-        for r in range(max(r0 - 1, 0), min(r0 + 2, rows)):
-            for c in range(max(c0 - 1, 0), min(c0 + 2, cols)):
-                f = self._goal_field[r, c]
-                if np.isfinite(f):
-                    best = min(best, f * CELL_M + math.hypot(x - (c + 0.5) * CELL_M, z - (r + 0.5) * CELL_M))
-        if not math.isfinite(best):
-            gx, _, gz = self.episode.goal
-            return math.hypot(x - gx, z - gz)
-        return float(best)
+        """Geodesic distance (m) from the agent to the goal under the motion rules (see the module docstring)."""
+        return self._goal_field(self.pose.x, self.pose.z)
 
     def _blocked(self, x: float, z: float) -> bool:
-        grid = self.plan.grid
-        rows, cols = grid.shape
-        r = AGENT_RADIUS_M
-        for px, pz in ((x, z), (x - r, z - r), (x + r, z - r), (x - r, z + r), (x + r, z + r)):
-            rr, cc = int(pz // CELL_M), int(px // CELL_M)
-            if not (0 <= rr < rows and 0 <= cc < cols) or grid[rr, cc] != 0:
-                return True
-        return False
+        return bool(blocked(self.plan.grid, np.array(x), np.array(z)))
 
     def step(self, action: int) -> bytes | None:
         """Apply one atomic action; returns the new view, or ``None`` once the episode is over."""
@@ -184,5 +190,5 @@ class NavEnv:
 
     def metrics(self) -> EpisodeMetrics:
         e = self.episode
-        return episode_metrics(e.key, np.array(self.positions), e.gt_locations, self.distances, e.geodesic_m,
+        return episode_metrics(e.key, np.array(self.positions), e.gt_locations, self.distances, episode_geodesic_m(e),
                                self.stopped, self.steps)

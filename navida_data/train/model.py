@@ -2,15 +2,21 @@
 decoder over the action-grammar tokens that VLN and IDS share (the paper's single action space).
 
 - Images (history, current and goal views) go through the same CNN at ``ModelConfig.image_w`` x
-  ``image_h`` (96x80 by default); each view gets a learned type (history / current / goal) and
-  position embedding, and a GRU reads the views in order.
+  ``image_h`` (64x48 by default); each view gets a learned type (history / current / goal) and
+  position embedding, an embedding of its episode step (how far into the episode the view was seen:
+  the agent knows how many actions it has taken), and a GRU reads the views in order (the history
+  encoder). Padded views are
+  never encoded; history views pass the CNN without gradient unless ``ModelConfig.history_grad``
+  (the CNN learns from current and goal views, and training costs about half).
 - The instruction is lower-cased and split into words (:func:`words_of`); a vocabulary built from
   the training instructions (saved with the checkpoint) maps them to ids, unknown words to
-  ``<unk>``; an embedding and a GRU encode it. IDS samples have no instruction: their text is the
-  single token ``<ids>``.
+  ``<unk>``; an embedding and a bidirectional GRU encode it, and the views' state attends over the
+  words (what part of the instruction is next depends on what was seen). IDS samples have no
+  instruction: their text is the single token ``<ids>``.
 - A GRU decoder, initialised from the fused context (views, instruction, task), emits the target
   text as grammar tokens (``forward``, ``75``, ``cm``, ``,``, ``turn``, ``left``, ...,
-  ``stop``, ``<eos>``); the loss is cross-entropy on the target tokens only (padding ignored).
+  ``stop``, ``<eos>``); the loss is cross-entropy on the target tokens only (padding ignored), the
+  first token class-balanced (:func:`first_token_weights`: ``stop`` is rare but decides success).
   Greedy decoding gives text that the release evaluator's lenient reader then executes.
 """
 
@@ -32,6 +38,8 @@ PAD, UNK, BOS, EOS = "<pad>", "<unk>", "<bos>", "<eos>"
 IDS_TEXT = "<ids>"
 TASKS = ("vln", "ids")
 VIEW_HISTORY, VIEW_CURRENT, VIEW_GOAL = 0, 1, 2
+MAX_STEP = 128
+"""Views carry an embedding of their episode step (steps from MAX_STEP on share the last one)."""
 _WORD = re.compile(r"[a-z]+|\d+|[^\sa-z\d]")
 _ACTION_TOKEN = re.compile(r"[a-z]+|\d+|,")
 
@@ -96,22 +104,29 @@ def build_action_vocab(targets: Iterable[str]) -> Vocab:
 
 
 class ImageEncoder(nn.Module):
-    """A 4x4 patch embedding and two stride-2 convolutions, then a linear layer: (B, 3, H, W) uint8 -> (B, dim).
+    """Four stride-2 convolutions (16, 32, 64, 64 channels; the first 5x5, the rest 3x3), each followed by
+    group normalisation and a ReLU, then a linear layer and a layer norm: (B, 3, H, W) uint8 -> (B, dim).
+    About 3 M multiply-adds per 64x48 image, sized for a CPU.
 
-    Sized for a CPU: about 1.2 M multiply-adds per 96x80 image."""
+    The normalisation matters: with PyTorch's default initialisation and no normalisation, four
+    convolutions shrink the signal so much that at the start the features of different images differ by
+    less than 0.1% of their size, and the decoder fits the action prior from the text alone (the constant
+    policy the earlier model learnt); normalised, every image's features have unit scale from step 0."""
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
-        self.conv = nn.Sequential(
-            nn.Conv2d(3, 16, 4, stride=4), nn.ReLU(),
-            nn.Conv2d(16, 32, 3, stride=2, padding=1), nn.ReLU(),
-            nn.Conv2d(32, 32, 3, stride=2, padding=1), nn.ReLU(),
-        )
-        self.proj = nn.Linear(32 * (cfg.image_h // 16) * (cfg.image_w // 16), cfg.dim)
+        layers: list[nn.Module] = []
+        chans = [3, 16, 32, 64, 64]
+        for i, (cin, cout) in enumerate(zip(chans, chans[1:])):
+            k = 5 if i == 0 else 3
+            layers += [nn.Conv2d(cin, cout, k, stride=2, padding=k // 2), nn.GroupNorm(8, cout), nn.ReLU()]
+        self.conv = nn.Sequential(*layers)
+        self.proj = nn.Linear(64 * (cfg.image_h // 16) * (cfg.image_w // 16), cfg.dim)
+        self.norm = nn.LayerNorm(cfg.dim)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        x = images.float() / 255.0 - 0.5
-        return torch.relu(self.proj(self.conv(x).flatten(1)))
+        x = (images.float() / 255.0 - 0.5) / 0.25
+        return torch.relu(self.norm(self.proj(self.conv(x).flatten(1))))
 
 
 def _last(outputs: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
@@ -121,7 +136,13 @@ def _last(outputs: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
 
 
 class NavModel(nn.Module):
-    """VLN and IDS in one network; see the module docstring."""
+    """VLN and IDS in one network; see the module docstring.
+
+    ``first_token_weight`` (a buffer, one weight per action token, 1 by default): the weight of the
+    cross-entropy at the decoder's first position, where the target is ``forward``, ``turn`` or
+    ``stop``; the trainer sets it from the training targets' class frequencies (class balance)."""
+
+    first_token_weight: torch.Tensor
 
     def __init__(self, cfg: ModelConfig, n_words: int, n_actions: int) -> None:
         super().__init__()
@@ -130,24 +151,47 @@ class NavModel(nn.Module):
         self.image = ImageEncoder(cfg)
         self.view_type = nn.Embedding(3, d)
         self.view_pos = nn.Embedding(cfg.max_views, d)
+        self.view_step = nn.Embedding(MAX_STEP, d)
         self.views = nn.GRU(d, d, batch_first=True)
         self.words = nn.Embedding(n_words, e, padding_idx=0)
-        self.text = nn.GRU(e, d, batch_first=True)
+        self.text = nn.GRU(e, d // 2, batch_first=True, bidirectional=True)
+        self.query = nn.Linear(2 * d, d)
         self.task = nn.Embedding(len(TASKS), d)
-        self.fuse = nn.Sequential(nn.Linear(3 * d, d), nn.Tanh())
+        self.fuse = nn.Sequential(nn.Linear(4 * d, d), nn.Tanh())
         self.tokens = nn.Embedding(n_actions, e, padding_idx=0)
         self.decoder = nn.GRU(e + d, d, batch_first=True)
         self.out = nn.Linear(d, n_actions)
+        self.register_buffer("first_token_weight", torch.ones(n_actions))
 
     def context(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The fused context: the views read in order by a GRU (history, current; or current, goal),
+        the instruction's words (bidirectional GRU) attended to by a query from the views and the
+        task, and the task embedding."""
         images = batch["images"]                      # (B, V, 3, H, W) uint8, padded
         b, v = images.shape[:2]
-        feats = self.image(images.flatten(0, 1)).view(b, v, -1)
         pos = torch.arange(v).unsqueeze(0).expand(b, -1)
-        feats = feats + self.view_type(batch["view_types"]) + self.view_pos(pos)
+        real = pos < batch["num_views"].unsqueeze(1)  # padded views are never encoded
+        hist = real & (batch["view_types"] == VIEW_HISTORY)
+        feats = torch.zeros(b, v, self.cfg.dim)
+        flat = images.flatten(0, 1)
+        live = (real & ~hist).flatten()
+        feats = feats.masked_scatter(live.view(b, v, 1), self.image(flat[live]))
+        if bool(hist.any()):
+            with torch.set_grad_enabled(torch.is_grad_enabled() and self.cfg.history_grad):
+                past = self.image(flat[hist.flatten()])
+            feats = feats.masked_scatter(hist.unsqueeze(2), past)
+        feats = feats + self.view_type(batch["view_types"]) + self.view_pos(pos) + self.view_step(batch["view_steps"])
         h_views = _last(self.views(feats)[0], batch["num_views"])
-        h_text = _last(self.text(self.words(batch["words"]))[0], batch["num_words"])
-        return self.fuse(torch.cat([h_views, h_text, self.task(batch["task"])], dim=1))
+        task = self.task(batch["task"])
+        words, n_words = batch["words"], batch["num_words"]
+        h_words = self.text(self.words(words))[0]     # (B, T, d)
+        q = self.query(torch.cat([h_views, task], dim=1))
+        scores = torch.einsum("btd,bd->bt", h_words, q) / h_words.shape[2] ** 0.5
+        mask = torch.arange(words.shape[1]).unsqueeze(0) >= n_words.unsqueeze(1)
+        attn = torch.softmax(scores.masked_fill(mask, -torch.inf), dim=1)
+        h_attn = torch.einsum("bt,btd->bd", attn, h_words)
+        h_mean = (h_words * (~mask).unsqueeze(2)).sum(1) / n_words.clamp(min=1).unsqueeze(1)
+        return self.fuse(torch.cat([h_views, h_attn, h_mean, task], dim=1))
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """Logits (B, T, n_actions) for the teacher-forced decoder inputs ``batch['dec_in']``."""
@@ -157,10 +201,20 @@ class NavModel(nn.Module):
         out, _ = self.decoder(inp, ctx.unsqueeze(0).contiguous())
         return self.out(out)
 
-    def loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        """Cross-entropy on the target tokens only (padding positions are ignored)."""
+    def token_losses(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-sample summed cross-entropy over the target tokens (padding ignored; the first token
+        weighted by ``first_token_weight``) and the per-sample weight sum (B,), (B,)."""
         logits = self.forward(batch)
-        return nn.functional.cross_entropy(logits.flatten(0, 1), batch["dec_out"].flatten(), ignore_index=0)
+        target = batch["dec_out"]
+        ce = nn.functional.cross_entropy(logits.transpose(1, 2), target, ignore_index=0, reduction="none")
+        w = (target != 0).float()
+        w[:, 0] = w[:, 0] * self.first_token_weight[target[:, 0]]
+        return (ce * w).sum(1), w.sum(1)
+
+    def loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Weighted mean token cross-entropy over the batch."""
+        num, den = self.token_losses(batch)
+        return num.sum() / den.sum().clamp(min=1e-9)
 
     @torch.no_grad()
     def generate(self, batch: dict[str, torch.Tensor], bos: int, eos: int) -> list[list[int]]:
@@ -188,22 +242,37 @@ class NavModel(nn.Module):
         return out
 
 
+def first_token_weights(first_tokens: Sequence[int], n_actions: int, power: float = 0.5) -> torch.Tensor:
+    """Class-balance weights of the decoder's first token: ``(mean count / count) ** power`` for each token
+    seen first in the training targets (1 for the rest), normalised to a mean of 1 over the samples."""
+    counts = np.bincount(np.asarray(first_tokens, np.int64), minlength=n_actions).astype(np.float64)
+    w = np.ones(n_actions)
+    seen = counts > 0
+    if seen.any():
+        w[seen] = (counts[seen].sum() / seen.sum() / counts[seen]) ** power
+        w /= (w * counts).sum() / counts.sum()
+    return torch.tensor(w, dtype=torch.float32)
+
+
 @dataclass(frozen=True)
 class Example:
     """One model input: ``task`` vln or ids, the views in order (uint8 H x W x 3 at the model's size),
-    their types, the instruction (``None`` for IDS) and the target text (``None`` at inference)."""
+    their types, the instruction (``None`` for IDS), the target text (``None`` at inference) and the
+    episode step of each view (``None``: unknown, as for IDS triplets; read as 0)."""
 
     task: str
     images: tuple[np.ndarray, ...]
     view_types: tuple[int, ...]
     instruction: str | None
     target_text: str | None = None
+    steps: tuple[int, ...] | None = None
 
 
 def vln_example(history: Sequence[np.ndarray], current: np.ndarray, instruction: str,
-                target_text: str | None = None) -> Example:
+                target_text: str | None = None, steps: Sequence[int] | None = None) -> Example:
+    """``steps``: the episode step of each view (history, then current), when known."""
     return Example("vln", (*history, current), (VIEW_HISTORY,) * len(history) + (VIEW_CURRENT,), instruction,
-                   target_text)
+                   target_text, tuple(steps) if steps is not None else None)
 
 
 def ids_example(current: np.ndarray, goal: np.ndarray, target_text: str | None = None) -> Example:
@@ -218,12 +287,15 @@ def collate(examples: Sequence[Example], words: Vocab, actions: Vocab, cfg: Mode
         raise ValueError(f"{v} views in one sample, the model takes {cfg.max_views} at most")
     images = np.zeros((b, v, cfg.image_h, cfg.image_w, 3), np.uint8)
     view_types = np.zeros((b, v), np.int64)
+    view_steps = np.zeros((b, v), np.int64)
     for i, e in enumerate(examples):
         for j, img in enumerate(e.images):
             if img.shape != (cfg.image_h, cfg.image_w, 3):
                 raise ValueError(f"image of shape {img.shape}, the model takes {cfg.image_h}x{cfg.image_w}x3")
             images[i, j] = img
         view_types[i, :len(e.view_types)] = e.view_types
+        if e.steps is not None:
+            view_steps[i, :len(e.steps)] = np.minimum(e.steps, MAX_STEP - 1)
     texts = [words.ids(words_of(e.instruction)) if e.instruction is not None else words.ids([IDS_TEXT])
              for e in examples]
     texts = [t or words.ids([UNK]) for t in texts]
@@ -233,6 +305,7 @@ def collate(examples: Sequence[Example], words: Vocab, actions: Vocab, cfg: Mode
     batch: dict[str, Any] = {
         "images": torch.from_numpy(images).permute(0, 1, 4, 2, 3).contiguous(),
         "view_types": torch.from_numpy(view_types),
+        "view_steps": torch.from_numpy(view_steps),
         "num_views": torch.tensor([len(e.images) for e in examples]),
         "words": torch.from_numpy(word_ids),
         "num_words": torch.tensor([len(t) for t in texts]),

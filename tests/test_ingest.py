@@ -319,7 +319,9 @@ def test_ingest_is_a_stage_of_the_one_runner(tmp_path):
         assert resumed == 1 and json.loads(rec.read_text())["shard"] == 1, stage
     assert {p.name: p.read_bytes() for p in sorted((d / "trajectories").iterdir())} == before
     m = load_manifest(d)
-    named = {**m["stages"]["chunk"], "upstream": {"ingest": "0" * 16}}
+    chunk_files = [{**f, "path": f["path"].replace("chunks/", "chunks_old/", 1)}
+                   for f in m["stages"]["chunk"]["files"]["chunks"]]
+    named = {**m["stages"]["chunk"], "upstream": {"ingest": "0" * 16}, "files": {"chunks_old": chunk_files}}
     m["stages"]["chunk_old"] = named
     (d / layout.MANIFEST).write_text(json.dumps(m))
     shutil.copytree(d / "chunks", d / "chunks_old")

@@ -9,6 +9,14 @@ files) has the stage's key and the fields its job expects and whose files are on
 outputs by one rule (:func:`clear_stale`). Ingest's key, jobs and reduce are in
 :mod:`navida_data.stages.ingest`; :func:`run_stage` is those of the sample stages, which are pure
 functions of (input shard, frozen config, seed).
+
+A sample stage's manifest entry records its key (of its config and its upstream stages' keys); each
+of its shard jobs has its own key (:func:`shard_key`): of the config and of what its shard is made
+from, the same-numbered shard of each upstream stage (:func:`shard_bases`: the key that shard's
+record was made under and its files' sha256). So when a mixture is extended with an input, whose
+ingest shards of the other inputs keep their own per-input keys, a sample stage rebuilds only the
+new input's shards; in a dataset of one source an upstream shard's key is its stage's key, so any
+change upstream rebuilds every shard, as the stage key says.
 """
 
 from __future__ import annotations
@@ -48,6 +56,30 @@ def hint_of(stage: str) -> str:
 def stage_key(doc: Any) -> str:
     """A stage's key: the first 16 hex digits of the SHA-256 of ``doc`` as sorted JSON."""
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def shard_bases(root: Path, stage: str, entry: StageEntry) -> dict[int, dict[str, Any]]:
+    """What a downstream shard depends on of each shard of ``stage`` (a finished stage, its manifest
+    entry ``entry``), by shard: the key the shard's record was made under (an ingest shard of a
+    mixture: its input's own key; the stage's key where the record is missing or not valid) and the
+    sha256 of the shard's files as the manifest lists them."""
+    files: dict[int, list[str]] = {}
+    for fs in entry["files"].values():
+        for f in fs:
+            files.setdefault(layout.shard_of(Path(f["path"])), []).append(f["sha256"])
+    out = {}
+    for k, sha in files.items():
+        path = layout.progress_path(root, stage, k)
+        rec: Mapping[str, Any] | None = load_ingest_record(path) if stage == "ingest" else load_progress(path)
+        key = rec["key"] if rec is not None and rec["shard"] == k else entry["key"]
+        out[k] = {"key": key, "files": sha}
+    return out
+
+
+def shard_key(stage: str, config: Mapping[str, Any], upstream: Mapping[str, Any]) -> str:
+    """A sample stage's shard job's key: of the stage, its config and the upstream shards' bases
+    (:func:`shard_bases`)."""
+    return stage_key({"stage": stage, "config": config, "upstream_shards": upstream})
 
 
 @dataclass(frozen=True)
@@ -127,9 +159,11 @@ def clear_stale(root: Path, m: Manifest, stage: str, key: str, keep_own: bool = 
     another, the stage and everything downstream of it (named stages included) lose their files,
     progress records and manifest entries; else only the downstream stages recorded as built on
     another key of it do. ``keep_own``: the stage keeps its own outputs even under another key (a
-    mixture extended with inputs: its shards are checked one by one against their inputs' keys).
-    Returns whether anything was cleared (the manifest is then saved; the dataset card is written
-    once, by :func:`publish` when the stage ends)."""
+    mixture extended with inputs: its shards are checked one by one against their inputs' keys),
+    and the downstream stages built on its other key lose only their manifest entries: their
+    shards stay for their next run, which keeps those whose own upstream shards are unchanged
+    (:func:`shard_key`). Returns whether anything was cleared (the manifest is then saved; the
+    dataset card is written once, by :func:`publish` when the stage ends)."""
     stages = m["stages"]
     old = stages.get(stage)
     if old is not None and old.get("key") != key and not keep_own:
@@ -138,7 +172,8 @@ def clear_stale(root: Path, m: Manifest, stage: str, key: str, keep_own: bool = 
         gone = tuple(s for s in layout.downstream(stage, stages)
                      if s in stages and (stages[s].get("upstream") or {}).get(stage) != key)
     for s in gone:
-        _remove_outputs(root, s)
+        if not keep_own:
+            _remove_outputs(root, s)
         stages.pop(s, None)
     if gone:
         save_manifest(root, m)  # the card is written once, when the stage ends
@@ -175,13 +210,16 @@ def run_stage(root: Path, stage: str, params: Any, fn: ShardFn, engine: EngineLi
 def _run_locked(root: Path, stage: str, params: Any, fn: ShardFn, engine: EngineLike,
                 desc: str | None, needs: tuple[str, ...]) -> StageResult:
     m = load_manifest(root)
-    upstream = {u: require_stage(m, root, u, HINTS.get(u, hint_of(u)))["key"] for u in needs}
+    entries = {u: require_stage(m, root, u, HINTS.get(u, hint_of(u))) for u in needs}
+    upstream = {u: e["key"] for u, e in entries.items()}
     config = asdict(params) if is_dataclass(params) and not isinstance(params, type) else dict(params)
     key = stage_key({"stage": stage, "config": config, "upstream": upstream})
     clear_stale(root, m, stage, key)
     remove_stale_tmp(root, layout.stage_tables(stage))
     shards = shard_ids(m)
-    jobs = [Job(root, stage, k, key, params, _Counted(fn)) for k in shards]
+    bases = {u: shard_bases(root, u, e) for u, e in entries.items()}
+    jobs = [Job(root, stage, k, shard_key(stage, config, {u: b.get(k) for u, b in bases.items()}), params,
+                _Counted(fn)) for k in shards]
     records, kept = run_jobs(jobs, make_engine(engine), desc or stage)
     ordered: list[ProgressRecord] = [records[k] for k in shards]  # type: ignore[misc]
     counts: dict[str, int] = {}

@@ -361,3 +361,26 @@ def test_a_dataset_of_the_previous_schema_is_refused_with_the_fix(tmp_path):
                                                         "schema_version": 2}))
     with pytest.raises(DatasetError, match=r"schema v2 .*frames.image is a datasets Image struct.*--overwrite"):
         load_manifest(tmp_path)
+
+
+def test_a_mixtures_inputs_are_in_pipeline_order_in_the_manifest_and_the_card(tmp_path):
+    """``counts.by_input``, ``source.inputs`` and the card's License rows follow the pipeline's order
+    (c, a, b), not the names'; every other object of the manifest keeps its keys sorted."""
+    from navida_data.pipeline import load_pipeline
+    from navida_data.stages.ingest import run_ingest
+    from navida_data.storage.manifest import canonical
+    from tests.test_runner import pipeline
+
+    pl = load_pipeline(pipeline(tmp_path, ("c", "a", "b")))
+    d = tmp_path / "d"
+    run_ingest(pl.source, d, pl.ingest, engine=1)
+    text = (d / "manifest.json").read_text()
+    ingest = json.loads(text)["stages"]["ingest"]
+    assert list(ingest["counts"]["by_input"]) == list(ingest["source"]["inputs"]) == ["c", "a", "b"]
+    assert list(load_manifest(d)["stages"]["ingest"]["counts"]["by_input"]) == ["c", "a", "b"]
+    assert json.loads(text) == canonical(json.loads(text))
+    assert list(ingest) == sorted(ingest) and list(ingest["counts"]) == sorted(ingest["counts"])
+    card = (d / "README.md").read_text()
+    rows = [line.split(" (")[0].lstrip("| ") for line in card.splitlines() if line.startswith("| ")
+            and "(synthetic" in line]
+    assert rows == ["c", "a", "b"]

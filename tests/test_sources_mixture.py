@@ -154,7 +154,8 @@ def test_adding_an_input_ingests_only_it_and_changing_one_is_refused_naming_it(m
     shards = first.ingest.num_shards
     grown = build(pipeline(tmp, p, names=("rxr", "envdrop", "r2r")), out)
     assert grown.ingest.resumed_shards == shards and grown.ingest.num_shards > shards
-    assert grown.stages["chunk"]["resumed_shards"] == 0  # what depends on the ingest is rebuilt
+    for stage in ("chunk", "ids", "vln"):  # only the new input's shards are built downstream too
+        assert grown.stages[stage]["resumed_shards"] == shards, stage
     assert {r["source"] for r in _traj(out)} == {"vlnce/rxr", "navida/envdrop", "vlnce/r2r"}
     with pytest.raises(DatasetError, match=r"inputs\.rxr\.languages"):
         build(pipeline(tmp, p, names=("rxr", "envdrop", "r2r"), rxr_langs=("en-US",)), out)

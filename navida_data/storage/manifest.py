@@ -3,13 +3,15 @@
 The manifest records the format version, the package version, each stage's resolved config and
 input fingerprints, every shard file (rows, bytes, sha256) and the reject counts. It holds no
 clock times, so the same input, config and seed give the same manifest. It is written after the
-shards it lists.
+shards it lists, with its keys sorted (:func:`canonical`) but for a mixture's inputs
+(``source.inputs`` and ``counts.by_input`` of the ingest), which stay in the pipeline's order.
 """
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 from navida_data import FORMAT_VERSION, __version__
 from navida_data.errors import DatasetError
@@ -17,7 +19,7 @@ from navida_data.storage import layout
 from navida_data.storage.model import FileEntry, Manifest, StageEntry
 from navida_data.storage.safefs import refuse_link
 from navida_data.storage.schemas import SCHEMA_VERSION
-from navida_data.storage.shards import write_json_atomic
+from navida_data.storage.shards import write_bytes_atomic
 
 
 def load_manifest(root: Path, required: bool = True) -> Manifest:
@@ -85,8 +87,23 @@ def source_kind(m: Manifest) -> str:
     return str((st.get("source", {}) if st else {}).get("source", "synthetic")).split("/")[0]
 
 
+IN_GIVEN_ORDER = (("stages", "ingest", "source", "inputs"), ("stages", "ingest", "counts", "by_input"))
+"""The objects of a manifest whose keys keep their order (a mixture's inputs, in pipeline order)."""
+
+
+def canonical(doc: Any, at: tuple[str, ...] = ()) -> Any:
+    """``doc`` with the keys of every object sorted, but those of :data:`IN_GIVEN_ORDER` (their
+    values' keys are sorted)."""
+    if isinstance(doc, dict):
+        keys = list(doc) if at in IN_GIVEN_ORDER else sorted(doc)
+        return {k: canonical(doc[k], (*at, k)) for k in keys}
+    if isinstance(doc, list):
+        return [canonical(v, at) for v in doc]
+    return doc
+
+
 def save_manifest(root: Path, m: Manifest) -> None:
-    write_json_atomic(root / layout.MANIFEST, m)
+    write_bytes_atomic(root / layout.MANIFEST, (json.dumps(canonical(m), indent=2) + "\n").encode())
 
 
 def shard_ids(m: Manifest) -> list[int]:

@@ -68,3 +68,34 @@ def test_every_stage_command_prints_its_summary_as_one_json_object(tmp_path):
     pipe.write_text('[ingest]\nsource = "synthetic"\nepisodes = 2\n[chunk]\n[ids]\n[vln]\n[engine]\nworkers = 1\n')
     b = _one_json(["build", pipe, "--out", tmp_path / "b", "--json"])
     assert list(b["stages"]) == ["ingest", "chunk", "ids", "vln"] and b["complete"] and b["seconds"] >= 0
+
+
+def _ingest_args(kind: str, tmp: Path) -> list:
+    """``ingest KIND`` arguments for a small input of each source kind."""
+    from tests import fixtures
+    from tests.conftest import R2R_VAL_SEEN
+    from tests.mcap_logs import write_log
+
+    if kind == "navida":
+        ann, images = fixtures.write_navida(tmp / "in", [fixtures.navida_line(1, "v1", [1, 1, 2, 1, 0])], {"v1": 5})
+        return ["--annotations", ann, "--images", images]
+    if kind == "streamvln":
+        ann, root = fixtures.write_streamvln(tmp / "in", [fixtures.streamvln_entry(1, "v1", [1, 1, 2, 1])], {"v1": 5})
+        return ["--annotations", ann, "--root", root]
+    if kind == "vlnce":
+        if not R2R_VAL_SEEN.exists():
+            pytest.skip("shared R2R-CE data not present")
+        ep, gt = fixtures.write_vlnce_subset(R2R_VAL_SEEN, tmp / "in", 2)
+        return ["--episodes", ep, "--gt", gt]
+    write_log(tmp / "robot.mcap", "cdr_odom")
+    return [tmp / "robot.mcap"]
+
+
+@pytest.mark.parametrize("kind", [k for k in SUBCOMMANDS["ingest"] if k != "synthetic"])
+def test_every_ingest_command_prints_its_summary_as_one_json_object(kind, tmp_path):
+    """``--json`` on each ``ingest`` subcommand (synthetic is above): one JSON object on stdout."""
+    d = tmp_path / "d"
+    ing = _one_json(["ingest", kind, *_ingest_args(kind, tmp_path), "--out", d, "--workers", 1, "--json",
+                     "--max-reject-fraction", 1])
+    assert ing["stage"] == "ingest" and ing["complete"] and ing["seconds"] >= 0
+    assert ing["counts"]["ingested"] >= 1 and Path(ing["outputs"]["trajectories"][0]).exists()

@@ -70,6 +70,12 @@ def _build_kind(kind: str, tmp: Path) -> Path:
     out, samples = tmp / "d", True
     if kind == "synthetic-embedded":
         return build_synthetic(out, episodes=3, embed=True)
+    if kind == "mixture":  # two inputs, two splits, through a pipeline
+        from navida_data.stages.build import build
+        from tests.test_runner import pipeline
+
+        build(pipeline(tmp, ("a", "b")), out)
+        return out
     if kind == "navida":
         from navida_data.sources.navida import NavidaConfig, NavidaSource
 
@@ -118,7 +124,7 @@ def _build_kind(kind: str, tmp: Path) -> Path:
 
 
 KINDS = ["synthetic", "synthetic-embedded", "navida", "streamvln", "vlnce", "vlnce-janus", "mcap-camera",
-         "mcap-no-camera"]
+         "mcap-no-camera", "mixture"]
 
 
 @pytest.mark.parametrize("kind", KINDS)

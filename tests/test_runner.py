@@ -4,7 +4,6 @@ equals one built from scratch."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest

@@ -7,11 +7,15 @@ every run takes the same optimiser steps; ``vln`` draws B VLN samples per step a
 the same B VLN samples plus B IDS triplets (``--batch-size 2B --ids-ratio 0.5``), so the two are
 equal both in optimiser steps and in VLN samples seen (vln+ids sees twice the samples in all).
 
-Runs whose metrics exist are not run again (an interrupted ablation goes on where it stopped).
-The doc is written from the metrics files: means over seeds, and the paired 95% bootstrap interval
-of each difference (vln+ids - vln, same seed and episodes), resampling seeds and episodes.
+Runs whose metrics exist are not run again (an interrupted ablation goes on where it stopped; the
+wall time of every invocation is added up in OUT/timing.json). The doc is written from the metrics
+files: means over seeds, and the paired 95% bootstrap interval of each difference (vln+ids - vln,
+same seed and episodes / triplets), resampling seeds and episodes. With runs missing (``--doc-only``
+on an unfinished ablation) the doc says so and lists only what finished.
 
 Usage: python scripts/ablation.py [--dataset nav-shards] [--out runs/ablation] [--streams 2] ...
+       python scripts/ablation.py --quick        # a tiny build, 2 seeds, a few steps: minutes, checks the chain
+       python scripts/ablation.py --doc-only     # the doc from the metrics there (no training)
 """
 
 from __future__ import annotations
@@ -24,15 +28,27 @@ import os
 import subprocess
 import sys
 import time
+import tomllib
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "navida_data"]
-METRICS = ("success", "spl", "ndtw", "ne")
+ARMS = ("vln", "vln+ids", "vln+ids_noised", "vln+ids_mcq")
+RESAMPLES = 10000
+HALF_WIDTH = 0.05          # conclusive when the SR interval excludes 0, or is narrower than +-5 points
+
+# --quick: a tiny build (24 episodes in 6 scenes, 8 of them val_unseen), 2 seeds, 30 steps, 4 eval episodes
+QUICK = {"seeds": 2, "steps": 30, "batch": 4, "eval_every": 10, "scarce": 6, "eval_episodes": 4, "holdout": 2,
+         "max_steps": 120}
+QUICK_INGEST = {"episodes": 24, "episodes_per_scene": 4, "val_every": 3, "shards": {"max_episodes": 4}}
+FULL = {"seeds": 5, "steps": 300, "batch": 16, "eval_every": 50, "scarce": 100, "eval_episodes": 100,
+        "holdout": 20, "max_steps": 500}
 
 
 @dataclass(frozen=True)
@@ -48,6 +64,7 @@ class Run:
 
 
 def runs(seeds: int, scarce: int) -> list[Run]:
+    """Every run of the ablation, in the order they are started (the main comparison first)."""
     out = [Run(size, arm, s) for size in (scarce, None) for s in range(seeds) for arm in ("vln", "vln+ids")]
     out += [Run(scarce, arm, s) for s in range(seeds) for arm in ("vln+ids_noised", "vln+ids_mcq")]
     return out
@@ -65,7 +82,8 @@ def sh(args: list[str], log: Path) -> None:
 
 def train_args(r: Run, a: argparse.Namespace, ck: Path) -> list[str]:
     args = [*CLI, "train", str(a.dataset), "--out", str(ck), "--seed", str(r.seed), "--steps", str(a.steps),
-            "--patience", "0", "--eval-every", str(a.eval_every), "--checkpoint-every", str(a.steps)]
+            "--patience", "0", "--eval-every", str(a.eval_every), "--checkpoint-every", str(a.eval_every),
+            "--holdout", str(a.holdout)]
     if r.episodes is not None:
         args += ["--train-episodes", str(r.episodes)]
     if r.arm == "vln":
@@ -75,106 +93,120 @@ def train_args(r: Run, a: argparse.Namespace, ck: Path) -> list[str]:
                    "--ids-config", ids]
 
 
+def done(out: Path, r: Run) -> bool:
+    return (out / f"{r.name}.nav.json").exists() and (out / f"{r.name}.ids.json").exists()
+
+
 def do_run(r: Run, a: argparse.Namespace) -> str:
     ck = a.out / f"{r.name}.pt"
-    nav, ids = a.out / f"{r.name}.nav.json", a.out / f"{r.name}.ids.json"
     log = a.out / f"{r.name}.log"
+    if done(a.out, r):
+        return f"{r.name}: done before"
     t0 = time.monotonic()
-    if not (nav.exists() and ids.exists()):
+    try:
         sh(train_args(r, a, ck), log)
-        sh([*CLI, "eval-nav", str(ck), str(a.dataset), "--release-early-stop", "--max-episodes", str(a.eval_episodes),
-            "--predictions", str(a.out / f"{r.name}.nav.jsonl")], log)
+        t1 = time.monotonic()
+        sh([*CLI, "eval-nav", str(ck), str(a.dataset), "--release-early-stop", "--max-episodes",
+            str(a.eval_episodes), "--max-steps", str(a.max_steps), "--predictions", str(a.out / f"{r.name}.nav.jsonl")],
+           log)
+        t2 = time.monotonic()
+        # eval-ids last: its metrics file marks the run done
         sh([*CLI, "eval-ids", str(ck), str(a.dataset), "--predictions", str(a.out / f"{r.name}.ids.jsonl")], log)
-    return f"{r.name}: {time.monotonic() - t0:.0f} s"
+        t3 = time.monotonic()
+    except RuntimeError as e:             # the other runs go on; main reports it and exits non-zero
+        return f"{r.name}: FAILED: {e}"
+    times = {"train": t1 - t0, "eval_nav": t2 - t1, "eval_ids": t3 - t2, "load": os.getloadavg()[0]}
+    (a.out / f"{r.name}.time.json").write_text(json.dumps(times) + "\n")
+    return f"{r.name}: {t3 - t0:.0f} s (train {t1 - t0:.0f}, eval-nav {t2 - t1:.0f}, eval-ids {t3 - t2:.0f})"
 
 
-def load(a: argparse.Namespace, r: Run) -> dict[str, object]:
-    nav = json.loads((a.out / f"{r.name}.nav.json").read_text())
-    ids = json.loads((a.out / f"{r.name}.ids.json").read_text())
-    return {"nav": nav, "ids": ids}
+def load(out: Path, r: Run) -> dict[str, Any]:
+    """A finished run's metrics: the eval-nav summary and per-episode rows, the IDS score and per-triplet scores."""
+    nav = json.loads((out / f"{r.name}.nav.json").read_text())
+    ids = json.loads((out / f"{r.name}.ids.json").read_text())
+    per_triplet = {}
+    pred = out / f"{r.name}.ids.jsonl"
+    if pred.exists():
+        for line in pred.read_text().splitlines():
+            row = json.loads(line)
+            per_triplet[row["sample_id"]] = float(row["score"])
+    return {"nav": nav, "ids": ids, "ids_per": per_triplet}
 
 
-def paired_interval(a_runs: list[dict], b_runs: list[dict], key: str, rng: np.random.Generator,
-                    n: int = 10000) -> tuple[float, float, float]:
-    """Mean of b - a (per seed, per episode), and its 95% bootstrap interval over seeds and episodes."""
-    da = np.array([[e[key] for e in r["nav"]["per_episode"]] for r in a_runs], np.float64)
-    db = np.array([[e[key] for e in r["nav"]["per_episode"]] for r in b_runs], np.float64)
-    diff = db - da                                    # (seeds, episodes), paired by seed and episode
+# ---- statistics -------------------------------------------------------------------------------------
+
+def bootstrap_mean(diff: np.ndarray, rng: np.random.Generator, n: int = RESAMPLES) -> tuple[float, float, float]:
+    """Mean of a (seeds, items) array of paired differences, and its 95% percentile bootstrap interval,
+    resampling seeds and items (episodes or triplets) independently with replacement."""
+    diff = np.asarray(diff, np.float64)
+    if diff.ndim == 1:
+        diff = diff[:, None]
     s, e = diff.shape
     means = np.empty(n)
-    for i in range(n):
-        rows = rng.integers(s, size=s)
-        cols = rng.integers(e, size=e)
-        means[i] = diff[rows][:, cols].mean()
+    for i in range(0, n, 500):                               # in blocks: bounded memory
+        k = min(500, n - i)
+        rows = rng.integers(s, size=(k, s))
+        cols = rng.integers(e, size=(k, e))
+        means[i:i + k] = diff[rows[:, :, None], cols[:, None, :]].mean(axis=(1, 2))
     lo, hi = np.percentile(means, [2.5, 97.5])
     return float(diff.mean()), float(lo), float(hi)
 
 
-def ids_interval(a_runs: list[dict], b_runs: list[dict], rng: np.random.Generator,
-                 n: int = 10000) -> tuple[float, float, float]:
-    d = np.array([b["ids"]["ids_score"] - a["ids"]["ids_score"] for a, b in zip(a_runs, b_runs)])
-    means = np.array([d[rng.integers(len(d), size=len(d))].mean() for _ in range(n)])
-    lo, hi = np.percentile(means, [2.5, 97.5])
-    return float(d.mean()), float(lo), float(hi)
+def paired(a_runs: Sequence[dict[str, Any]], b_runs: Sequence[dict[str, Any]], key: str) -> np.ndarray:
+    """(seeds, episodes) of b - a for an eval-nav metric, paired by seed (same order) and episode id."""
+    def table(rs: Sequence[dict[str, Any]]) -> list[dict[str, float]]:
+        return [{e["episode_id"]: float(e[key]) for e in r["nav"]["per_episode"]} for r in rs]
+    ta, tb = table(a_runs), table(b_runs)
+    ids = sorted(set.intersection(*(set(t) for t in ta + tb)))
+    if not ids:
+        raise ValueError("no episode evaluated in every run")
+    return np.array([[b[i] - a[i] for i in ids] for a, b in zip(ta, tb)])
 
 
-def _fmt(vals: list[float], scale: float = 100.0, digits: int = 1) -> str:
-    v = np.array(vals) * scale
+def paired_ids(a_runs: Sequence[dict[str, Any]], b_runs: Sequence[dict[str, Any]]) -> np.ndarray:
+    """(seeds, triplets) of b - a in IDS score, paired by seed and sample id; (seeds, 1) of the summary
+    scores when per-triplet predictions are missing."""
+    if all(r["ids_per"] for r in [*a_runs, *b_runs]):
+        ids = sorted(set.intersection(*(set(r["ids_per"]) for r in [*a_runs, *b_runs])))
+        if ids:
+            return np.array([[b["ids_per"][i] - a["ids_per"][i] for i in ids] for a, b in zip(a_runs, b_runs)])
+    return np.array([[b["ids"]["ids_score"] - a["ids"]["ids_score"]] for a, b in zip(a_runs, b_runs)])
+
+
+def conclusive(lo: float, hi: float, half_width: float = HALF_WIDTH) -> str:
+    """The issue's rule on the SR difference's interval (fractions): it excludes 0, or is narrower than +-5 points."""
+    if lo > 0:
+        return "yes: excludes 0 (vln+ids better)"
+    if hi < 0:
+        return "yes: excludes 0 (vln better)"
+    if (hi - lo) / 2 < half_width:
+        return "yes: narrower than ±5 points (no difference larger than 5 points)"
+    return "no"
+
+
+def _fmt(vals: Sequence[float], scale: float = 100.0, digits: int = 1) -> str:
+    v = np.array(vals, np.float64) * scale
     return f"{v.mean():.{digits}f} ± {v.std(ddof=1) if len(v) > 1 else 0.0:.{digits}f}"
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--dataset", type=Path, default=ROOT / "nav-shards")
-    ap.add_argument("--pipeline", type=Path, default=ROOT / "pipelines" / "nav.toml")
-    ap.add_argument("--out", type=Path, default=ROOT / "runs" / "ablation")
-    ap.add_argument("--doc", type=Path, default=ROOT / "docs" / "ablation.md")
-    ap.add_argument("--streams", type=int, default=2)
-    ap.add_argument("--seeds", type=int, default=5)
-    ap.add_argument("--steps", type=int, default=400)
-    ap.add_argument("--batch", type=int, default=16, help="VLN samples per step (vln+ids adds as many IDS)")
-    ap.add_argument("--eval-every", type=int, default=100)
-    ap.add_argument("--scarce", type=int, default=100, help="training episodes of the scarce size")
-    ap.add_argument("--eval-episodes", type=int, default=100)
-    a = ap.parse_args()
-    t0 = time.monotonic()
-    a.out.mkdir(parents=True, exist_ok=True)
-    log = a.out / "setup.log"
-    if not (a.dataset / "manifest.json").exists():
-        sh([*CLI, "build", str(a.pipeline), "--out", str(a.dataset)], log)
-    configs = json.loads((a.dataset / "manifest.json").read_text())["stages"]
-    for variant in ("noised", "mcq"):
-        if f"ids_{variant}" not in configs:
-            sh([*CLI, "build-ids", str(a.dataset), "--variant", variant], log)
-    todo = runs(a.seeds, a.scarce)
-    with ThreadPoolExecutor(a.streams) as pool:
-        for line in pool.map(lambda r: do_run(r, a), todo):
-            print(line, flush=True)
-    wall = time.monotonic() - t0
-    write_doc(a, todo, wall)
-    print(f"wrote {a.doc} ({wall:.0f} s)")
+def _ci(m: float, lo: float, hi: float, scale: float, digits: int) -> str:
+    return f"{scale * m:+.{digits}f} [{scale * lo:+.{digits}f}, {scale * hi:+.{digits}f}]"
 
 
-def _git(*args: str) -> str:
-    return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+# ---- the doc ----------------------------------------------------------------------------------------
 
-
-def write_doc(a: argparse.Namespace, todo: list[Run], wall: float) -> None:
-    rng = np.random.default_rng(0)
-    res = {r: load(a, r) for r in todo}
-    manifest = hashlib.sha256((a.dataset / "manifest.json").read_bytes()).hexdigest()[:16]
-    commit = _git("rev-parse", "--short", "HEAD") + (" (with uncommitted changes)" if _git("status", "--porcelain",
-                                                                                             "navida_data") else "")
-    sizes = sorted({r.episodes for r in todo}, key=lambda x: (x is None, x))
-    arms = ["vln", "vln+ids", "vln+ids_noised", "vln+ids_mcq"]
-    lines = ["| train episodes | arm | seeds | SR % | SPL % | nDTW % | NE (m) | IDS score |", "|---|---|---|---|---|---|---|---|"]
-    diffs = ["| train episodes | arm vs vln | SR diff (95% CI) | SPL diff | nDTW diff | IDS score diff | conclusive |",
-             "|---|---|---|---|---|---|---|"]
+def tables(todo: Sequence[Run], res: dict[Run, dict[str, Any]], rng: np.random.Generator) -> tuple[str, str]:
+    """The results table (means over seeds) and the differences table (paired bootstrap), of finished runs.
+    A difference is computed over the seeds where both arms finished."""
+    lines = ["| train episodes | arm | seeds | SR % | SPL % | nDTW % | NE (m) | IDS score |",
+             "|---|---|---|---|---|---|---|---|"]
+    diffs = ["| train episodes | arm vs vln | seeds | SR diff (95% CI) | SPL diff | nDTW diff | IDS score diff | "
+             "conclusive (SR) |", "|---|---|---|---|---|---|---|---|"]
+    sizes = sorted({r.episodes for r in todo}, key=lambda x: (x is None, x or 0))
     for size in sizes:
         label = "all" if size is None else str(size)
-        base = [res[r] for r in todo if r.episodes == size and r.arm == "vln"]
-        for arm in arms:
-            got = [res[r] for r in todo if r.episodes == size and r.arm == arm]
+        for arm in ARMS:
+            got = [res[r] for r in todo if r.episodes == size and r.arm == arm and r in res]
             if not got:
                 continue
             lines.append(f"| {label} | {arm} | {len(got)} | " + " | ".join(
@@ -183,62 +215,125 @@ def write_doc(a: argparse.Namespace, todo: list[Run], wall: float) -> None:
                  _fmt([g["ids"]["ids_score"] for g in got], 1.0, 3)]) + " |")
             if arm == "vln":
                 continue
-            cells = []
-            for key in ("success", "spl", "ndtw"):
-                m, lo, hi = paired_interval(base, got, key, rng)
-                cells.append((m, lo, hi))
-            im, ilo, ihi = ids_interval(base, got, rng)
-            sr = cells[0]
-            conclusive = "yes: excludes 0" if sr[1] > 0 or sr[2] < 0 else (
-                "yes: narrower than ±5" if (sr[2] - sr[1]) / 2 < 0.05 else "no")
-            diffs.append(f"| {label} | {arm} | " + " | ".join(
-                f"{100 * m:+.1f} [{100 * lo:+.1f}, {100 * hi:+.1f}]" for m, lo, hi in cells)
-                + f" | {im:+.3f} [{ilo:+.3f}, {ihi:+.3f}] | {conclusive} |")
-    first = res[todo[0]]["nav"]
-    load_avg = os.getloadavg()[0]
+            pairs = [(res[Run(size, "vln", r.seed)], res[r]) for r in todo if r.episodes == size and r.arm == arm
+                     and r in res and Run(size, "vln", r.seed) in res]
+            if not pairs:
+                continue
+            base, other = [p[0] for p in pairs], [p[1] for p in pairs]
+            cells = [bootstrap_mean(paired(base, other, k), rng) for k in ("success", "spl", "ndtw")]
+            ids = bootstrap_mean(paired_ids(base, other), rng)
+            diffs.append(f"| {label} | {arm} | {len(pairs)} | " + " | ".join(_ci(*c, 100, 1) for c in cells)
+                         + f" | {_ci(*ids, 1, 3)} | {conclusive(cells[0][1], cells[0][2])} |")
+    return "\n".join(lines), "\n".join(diffs)
+
+
+def _git(*args: str) -> str:
+    return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+
+
+def dataset_counts(dataset: Path) -> str:
+    """'N episodes ingested' from the dataset's manifest (empty when it does not say)."""
+    m = json.loads((dataset / "manifest.json").read_text())
+    n = m.get("stages", {}).get("ingest", {}).get("counts", {}).get("ingested")
+    return f"{n:,} episodes ingested" if isinstance(n, int) else ""
+
+
+def _rel(p: Path) -> str:
+    return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(p)
+
+
+def timing(out: Path) -> dict[str, Any]:
+    p = out / "timing.json"
+    return json.loads(p.read_text()) if p.exists() else {"invocations": []}
+
+
+def add_invocation(out: Path, seconds: float, finished: int) -> dict[str, Any]:
+    t = timing(out)
+    t["invocations"].append({"seconds": round(seconds, 1), "finished_runs": finished,
+                             "end": f"{dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC",
+                             "load": round(os.getloadavg()[0], 2)})
+    (out / "timing.json").write_text(json.dumps(t, indent=1) + "\n")
+    return t
+
+
+def write_doc(a: argparse.Namespace, todo: Sequence[Run], commit: str | None = None) -> str:
+    """Write the doc from the metrics in ``a.out`` (whatever finished); returns its text."""
+    rng = np.random.default_rng(0)
+    res = {r: load(a.out, r) for r in todo if done(a.out, r)}
+    if not res:
+        raise SystemExit(f"{a.out}: no finished run to write {a.doc} from")
+    manifest = hashlib.sha256((a.dataset / "manifest.json").read_bytes()).hexdigest()[:16]
+    if commit is None:
+        dirty = _git("status", "--porcelain", "navida_data", "scripts")
+        commit = _git("rev-parse", "--short", "HEAD") + (" (with uncommitted changes)" if dirty else "")
+    table, diffs = tables(todo, res, rng)
+    invocations = timing(a.out)["invocations"]
+    wall = sum(i["seconds"] for i in invocations)
+    loads = [i["load"] for i in invocations] or [os.getloadavg()[0]]
+    run_times = [json.loads(p.read_text()) for p in sorted(a.out.glob("*.time.json"))]
+    per_run = (f"; a run took {min(sum(t[k] for k in ('train', 'eval_nav', 'eval_ids')) for t in run_times):.0f}-"
+               f"{max(sum(t[k] for k in ('train', 'eval_nav', 'eval_ids')) for t in run_times):.0f} s wall "
+               f"(training {np.median([t['train'] for t in run_times]):.0f} s, eval-nav "
+               f"{np.median([t['eval_nav'] for t in run_times]):.0f} s, eval-ids "
+               f"{np.median([t['eval_ids'] for t in run_times]):.0f} s, medians)") if run_times else ""
+    first = next(iter(res.values()))["nav"]
+    status = "" if len(res) == len(todo) else PARTIAL.format(done=len(res), total=len(todo), missing=", ".join(
+        r.name for r in todo if r not in res))
     text = DOC.format(
-        date=f"{dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC", commit=commit, manifest=manifest, dataset=a.dataset.name,
-        wall=f"{wall:,.0f} s ({wall / 60:.1f} min)", load=f"{load_avg:.1f}", seeds=a.seeds, steps=a.steps,
-        batch=a.batch, batch2=2 * a.batch, scarce=a.scarce, episodes=int(first["episodes"]),
-        streams=a.streams, eval_every=a.eval_every, seeds_1=a.seeds - 1, table="\n".join(lines), diffs="\n".join(diffs),
-        cmd=" ".join(["python scripts/ablation.py", *sys.argv[1:]]))
+        status=status, date=f"{dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC", commit=commit, manifest=manifest,
+        dataset=a.dataset.name, pipeline=_rel(a.out / "quick.toml" if a.quick else a.pipeline),
+        counts=dataset_counts(a.dataset) or "see its manifest",
+        wall=f"{wall:,.0f} s ({wall / 60:.1f} min) in {len(invocations)} invocation(s)", per_run=per_run,
+        load=f"{min(loads):.1f}-{max(loads):.1f}", seeds=a.seeds, steps=a.steps, batch=a.batch,
+        batch2=2 * a.batch, scarce=a.scarce, episodes=int(first["episodes"]), holdout=a.holdout,
+        vln_seen=a.steps * a.batch, streams=a.streams, eval_every=a.eval_every, seeds_1=a.seeds - 1,
+        max_steps=a.max_steps, table=table, diffs=diffs, cmd=" ".join(["python scripts/ablation.py",
+                                                                          *getattr(a, "argv", sys.argv[1:])]))
+    a.doc.parent.mkdir(parents=True, exist_ok=True)
     tmp = a.doc.with_name(a.doc.name + ".tmp")
     tmp.write_text(text)
     tmp.replace(a.doc)
+    return text
 
+
+PARTIAL = """
+> **Partial:** {done} of {total} runs have finished; the tables below cover only those (a difference
+> only the seeds where both arms finished), so they are not the ablation's answer yet. Missing: {missing}.
+> The same command resumes the ablation (finished runs are not run again).
+"""
 
 DOC = """# The IDS ablation, measured on the synthetic world
-
+{status}
 The paper's claim: adding IDS triplets (current view, goal view -> the action chunk between them) to
 VLN training, in one shared action space, makes the navigation agent better, most of all when data is
 scarce. This page measures that claim at small scale with the reference model of `navida_data.train`,
 in closed loop in the synthetic world's unseen scenes. It is written by `make ablation`
 (`{cmd}`) from the current code; do not edit it by hand.
 
-- Made: {date}, commit {commit}, dataset `{dataset}` (manifest hash `{manifest}`).
-- Wall time: {wall} for the whole run on this machine ({streams} runs at a time under `nice -n 10`; load
-  average {load} at the end; the machine is shared, so the time depends on the others' load).
+- Made: {date}, commit {commit}, dataset `{dataset}` (manifest hash `{manifest}`; {counts}).
+- Wall time: {wall} on this 2-core machine ({streams} runs at a time under `nice -n 10`, load average
+  {load} at the ends of the invocations; the machine is shared, so the time depends on the others'
+  load){per_run}.
 
 ## Setting
 
-- Data: `navida-data build pipelines/nav.toml` (1,200 episodes in 120 procedural scenes; every 10th
-  scene is `val_unseen`). Two data sizes: the first {scarce} training episodes by id (scarce), and every
-  training episode (all but the 20 held out for the validation loss).
+- Data: `navida-data build {pipeline}`; two data sizes, the first {scarce} training episodes by id
+  (scarce) and every training episode (all but the {holdout} held out for the validation loss); the IDS
+  triplets come from the same training episodes (no extra trajectories).
 - Arms: `vln` (L_VLN only, {batch} VLN samples per step) and `vln+ids` (L_VLN + L_IDS: the same {batch} VLN
   samples plus {batch} IDS triplets per step, `--batch-size {batch2} --ids-ratio 0.5`); at the scarce size
   also `vln+ids` with the `ids_noised` and `ids_mcq` variants (`navida-data build-ids --variant ...`).
-  The IDS triplets come from the same training episodes (no extra trajectories).
-- Budgets, stated both ways: every run takes {steps} optimiser steps (equal optimiser steps), and the
-  `vln+ids` arms see exactly the VLN samples the `vln` arm sees (equal VLN samples seen: {steps} x {batch});
-  `vln+ids` sees {batch} IDS triplets per step on top, so twice the samples in all and about twice the
-  compute. Learning-rate warm-up then halving on plateaus of the validation loss (every {eval_every} steps);
-  no early stopping (`--patience 0`), so each run takes its full budget; evaluation uses its best weights.
+- Budgets, stated both ways. Equal optimiser steps: every run takes {steps} optimiser steps. Equal VLN
+  samples seen: every arm sees {steps} x {batch} = {vln_seen} VLN samples. `vln+ids` sees {batch} IDS
+  triplets per step on top, so twice the samples in all and about twice the compute per step.
+  Learning-rate warm-up then halving on plateaus of the validation loss (every {eval_every} steps); no
+  early stopping (`--patience 0`), so each run takes its full budget; evaluation uses its best weights.
 - Seeds 0..{seeds_1} per arm and size (weights and batches).
 - Evaluation: `eval-nav --release-early-stop` on the first {episodes} `val_unseen` episodes (scenes never
   trained on), NaVIDA's evaluator rules (lenient reading, first 2 sub-actions executed, STOP after 25 steps
-  with an unchanged distance to the goal or after 400 steps; 500-step limit), VLN-CE metrics (success
+  with an unchanged distance to the goal or after 400 steps; {max_steps}-step limit), VLN-CE metrics (success
   radius 3.0 m; SPL against the shortest path under the environment's own rules); `eval-ids` on every
-  `val_unseen` IDS triplet.
+  `val_unseen` IDS triplet (the plain `ids` config).
 
 ## Results
 
@@ -246,12 +341,97 @@ Means ± sample standard deviation over seeds (SR, SPL, nDTW in %, NE in metres,
 
 {table}
 
-Differences to `vln` at the same size (paired by seed and episode), with 95% bootstrap intervals
-(10,000 resamples of seeds and of episodes). Conclusive means: the SR interval excludes 0, or it is
-narrower than ±5 points.
+Differences to `vln` at the same size (paired by seed and by episode, or by triplet for the IDS score),
+with 95% percentile bootstrap intervals ({resamples:,} resamples of seeds and of episodes). Conclusive
+means: the SR interval excludes 0, or it is narrower than ±5 points.
 
 {diffs}
-"""
+""".replace("{resamples:,}", f"{RESAMPLES:,}")
+
+
+# ---- setup and main ---------------------------------------------------------------------------------
+
+def _toml(d: dict[str, Any], prefix: str = "") -> str:
+    """A TOML document of nested tables of scalars (what a pipeline config holds)."""
+    def scalar(v: Any) -> str:
+        return json.dumps(v) if isinstance(v, str) else str(v).lower() if isinstance(v, bool) else repr(v)
+    flat = [f"{k} = {scalar(v)}" for k, v in d.items() if not isinstance(v, dict)]
+    out = ([f"[{prefix}]"] if prefix and flat else []) + flat
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out += ["", _toml(v, f"{prefix}.{k}" if prefix else k)]
+    return "\n".join(out).strip("\n")
+
+
+def quick_pipeline(src: Path, dst: Path) -> Path:
+    """``src`` (the navigation pipeline) with a tiny ingest (:data:`QUICK_INGEST`), written to ``dst``."""
+    cfg = tomllib.loads(src.read_text())
+    for k, v in QUICK_INGEST.items():
+        if isinstance(v, dict):
+            cfg["ingest"].setdefault(k, {}).update(v)
+        else:
+            cfg["ingest"][k] = v
+    dst.write_text("# written by scripts/ablation.py --quick\n" + _toml(cfg) + "\n")
+    return dst
+
+
+def parse(argv: Sequence[str]) -> argparse.Namespace:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="tiny build, 2 seeds, few steps and episodes (minutes); "
+                    "defaults --out runs/ablation-quick and --doc OUT/ablation.md")
+    ap.add_argument("--doc-only", action="store_true", help="only write the doc from the finished runs' metrics")
+    ap.add_argument("--dataset", type=Path)
+    ap.add_argument("--pipeline", type=Path, default=ROOT / "pipelines" / "nav.toml")
+    ap.add_argument("--out", type=Path)
+    ap.add_argument("--doc", type=Path)
+    ap.add_argument("--streams", type=int, default=2)
+    for k, v in FULL.items():
+        ap.add_argument(f"--{k.replace('_', '-')}", type=int, default=None,
+                        help=f"default {v} ({QUICK[k]} with --quick)")
+    a = ap.parse_args(list(argv))
+    for k, v in (QUICK if a.quick else FULL).items():
+        if getattr(a, k) is None:
+            setattr(a, k, v)
+    a.out = a.out or ROOT / "runs" / ("ablation-quick" if a.quick else "ablation")
+    a.dataset = a.dataset or (a.out / "quick-shards" if a.quick else ROOT / "nav-shards")
+    a.doc = a.doc or (a.out / "ablation.md" if a.quick else ROOT / "docs" / "ablation.md")
+    a.argv = list(argv)
+    return a
+
+
+def setup(a: argparse.Namespace) -> None:
+    """Build the dataset (if absent) and the noised / mcq IDS variants (if absent)."""
+    log = a.out / "setup.log"
+    if not (a.dataset / "manifest.json").exists():
+        pipeline = quick_pipeline(a.pipeline, a.out / "quick.toml") if a.quick else a.pipeline
+        sh([*CLI, "build", str(pipeline), "--out", str(a.dataset)], log)
+    configs = json.loads((a.dataset / "manifest.json").read_text())["stages"]
+    for variant in ("noised", "mcq"):
+        if f"ids_{variant}" not in configs:
+            sh([*CLI, "build-ids", str(a.dataset), "--variant", variant], log)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    a = parse(sys.argv[1:] if argv is None else argv)
+    todo = runs(a.seeds, a.scarce)
+    a.out.mkdir(parents=True, exist_ok=True)
+    failed = 0
+    if not a.doc_only:
+        t0 = time.monotonic()
+        try:
+            setup(a)
+            with ThreadPoolExecutor(a.streams) as pool:
+                for line in pool.map(lambda r: do_run(r, a), todo):
+                    print(line, flush=True)
+                    failed += "FAILED" in line
+        finally:
+            add_invocation(a.out, time.monotonic() - t0, sum(done(a.out, r) for r in todo))
+    write_doc(a, todo)
+    n = sum(done(a.out, r) for r in todo)
+    print(f"wrote {a.doc} ({n} of {len(todo)} runs finished)")
+    if failed:
+        raise SystemExit(f"{failed} run(s) failed; see their logs in {a.out}")
+
 
 if __name__ == "__main__":
     main()

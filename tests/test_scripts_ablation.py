@@ -1,0 +1,144 @@
+"""scripts/ablation.py: the paired bootstrap, the conclusive rule, and the doc written from metrics files."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _module():
+    spec = importlib.util.spec_from_file_location("ablation_script", ROOT / "scripts" / "ablation.py")
+    assert spec and spec.loader
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+ab = _module()
+
+
+def test_bootstrap_interval():
+    rng = np.random.default_rng(1)
+    m, lo, hi = ab.bootstrap_mean(np.full((5, 40), 0.25), rng, 2000)
+    assert m == lo == hi == pytest.approx(0.25)                  # no spread: a point
+    x = rng.normal(0.1, 1.0, 400)
+    m, lo, hi = ab.bootstrap_mean(x, rng, 4000)                  # one row: the ordinary bootstrap of the mean
+    assert m == pytest.approx(x.mean())
+    assert (hi - lo) / 2 == pytest.approx(1.96 * x.std() / 20, rel=0.15)
+    assert lo < m < hi
+    # the seeds resampled too: a seed effect widens the interval beyond the episodes' alone
+    seeds = rng.normal(0, 0.5, (5, 1)) + rng.normal(0, 0.1, (5, 200))
+    _, lo2, hi2 = ab.bootstrap_mean(seeds, rng, 2000)
+    assert hi2 - lo2 > 4 * (2 * 1.96 * 0.1 / np.sqrt(1000))
+
+
+def test_conclusive_rule():
+    assert ab.conclusive(0.01, 0.2).startswith("yes: excludes 0 (vln+ids better)")
+    assert ab.conclusive(-0.2, -0.001).startswith("yes: excludes 0 (vln better)")
+    assert ab.conclusive(-0.04, 0.049).startswith("yes: narrower")
+    assert ab.conclusive(-0.06, 0.05) == "no"
+    assert ab.conclusive(-0.05, 0.05) == "no"                    # exactly +-5: not narrower
+
+
+def _write_run(out: Path, r, sr: list[float], ids: list[float]) -> None:
+    eps = [{"episode_id": f"ep{i:03d}", "success": s, "spl": 0.9 * s, "ndtw": 0.4 + 0.3 * s, "ne": 6 - 4 * s}
+           for i, s in enumerate(sr)]
+    eps = eps[::-1] if r.seed % 2 else eps                        # order must not matter: paired by id
+    summary = {k: float(np.mean([e[k] for e in eps])) for k in ("success", "spl", "ndtw", "ne")}
+    (out / f"{r.name}.nav.json").write_text(json.dumps({**summary, "episodes": len(eps), "per_episode": eps}))
+    rows = [{"sample_id": f"t{i}", "score": v} for i, v in enumerate(ids)]
+    (out / f"{r.name}.ids.jsonl").write_text("".join(json.dumps(x) + "\n" for x in rows[::-1]))
+    (out / f"{r.name}.ids.json").write_text(json.dumps({"ids_score": float(np.mean(ids)), "samples": len(ids)}))
+    (out / f"{r.name}.time.json").write_text(json.dumps({"train": 100.0, "eval_nav": 50.0, "eval_ids": 10.0,
+                                                        "load": 1.0}))
+
+
+@pytest.fixture
+def setting(tmp_path):
+    ds = tmp_path / "nav-shards"
+    ds.mkdir()
+    (ds / "manifest.json").write_text(json.dumps({"stages": {"ingest": {"counts": {"ingested": 1200}}}}))
+    out = tmp_path / "abl"
+    out.mkdir()
+    a = ab.parse(["--dataset", str(ds), "--out", str(out), "--doc", str(tmp_path / "ablation.md")])
+    todo = ab.runs(a.seeds, a.scarce)
+    rng = np.random.default_rng(0)
+    for r in todo:
+        n = 40
+        if r.arm == "vln":                                      # SR 25%
+            sr = (rng.random(n) < 0.25).astype(float)
+        elif r.episodes is None:                                # all data: vln+ids the same as vln, exactly
+            sr = None
+        else:                                                   # scarce: vln+ids succeeds on many more
+            sr = (rng.random(n) < 0.75).astype(float)
+        if sr is None:
+            continue
+        _write_run(out, r, list(sr), list(rng.random(30) * (0.5 if r.arm != "vln" else 0.2)))
+    for s in range(a.seeds):                                    # the all-data vln+ids: copies of vln's metrics
+        src, dst = ab.Run(None, "vln", s), ab.Run(None, "vln+ids", s)
+        for ext in ("nav.json", "ids.json", "ids.jsonl", "time.json"):
+            (out / f"{dst.name}.{ext}").write_text((out / f"{src.name}.{ext}").read_text())
+    ab.add_invocation(out, 3600.0, len(todo))
+    ab.add_invocation(out, 1800.0, len(todo))
+    return a, todo
+
+
+def _diff_row(text: str, size: str, arm: str) -> str:
+    return next(line for line in text.splitlines() if line.startswith(f"| {size} | {arm} | 5 | ")
+                and "[" in line)
+
+
+def test_doc_from_metrics(setting):
+    a, todo = setting
+    text = ab.write_doc(a, todo, commit="abc1234")
+    assert a.doc.read_text() == text
+    manifest = __import__("hashlib").sha256((a.dataset / "manifest.json").read_bytes()).hexdigest()[:16]
+    assert "commit abc1234" in text and f"manifest hash `{manifest}`" in text and "1,200 episodes" in text
+    assert "5,400 s (90.0 min) in 2 invocation(s)" in text                      # wall summed over invocations
+    assert "Equal optimiser steps: every run takes 300" in text and "Equal VLN" in text
+    assert "300 x 16 = 4800 VLN samples" in text
+    assert "Partial" not in text
+    scarce = _diff_row(text, "100", "vln+ids")
+    assert "yes: excludes 0 (vln+ids better)" in scarce
+    # the SR difference is the mean over seeds and episodes of the paired differences
+    def sr(arm: str, s: int) -> float:
+        rows = json.loads((a.out / f"{ab.Run(100, arm, s).name}.nav.json").read_text())["per_episode"]
+        return float(np.mean([e["success"] for e in rows]))
+    exp = np.mean([sr("vln+ids", s) - sr("vln", s) for s in range(5)])
+    assert scarce.split(" | ")[3].startswith(f"{100 * exp:+.1f} [")
+    same = _diff_row(text, "all", "vln+ids")                                   # identical metrics: 0, a point
+    assert "+0.0 [+0.0, +0.0]" in same and "+0.000 [+0.000, +0.000]" in same
+    assert "yes: narrower than ±5 points" in same
+    for arm in ("vln+ids_noised", "vln+ids_mcq"):                               # the variants at the scarce size
+        assert _diff_row(text, "100", arm)
+        assert not any(line.startswith(f"| all | {arm} |") for line in text.splitlines())
+
+
+def test_doc_of_an_unfinished_ablation_says_partial(setting):
+    a, todo = setting
+    missing = ab.Run(100, "vln+ids_mcq", 4)
+    for p in a.out.glob(f"{missing.name}.*"):
+        p.unlink()
+    text = ab.write_doc(a, todo, commit="abc1234")
+    assert "**Partial:** 29 of 30 runs have finished" in text and missing.name in text
+    assert "| 100 | vln+ids_mcq | 4 |" in text                                # 4 seeds listed, not 5
+
+
+def test_quick_pipeline_is_the_nav_pipeline_made_tiny(tmp_path):
+    got = tomllib.loads(ab.quick_pipeline(ROOT / "pipelines" / "nav.toml", tmp_path / "q.toml").read_text())
+    want = tomllib.loads((ROOT / "pipelines" / "nav.toml").read_text())
+    assert got["ingest"]["episodes"] == 24 and got["ingest"]["shards"]["max_episodes"] == 4
+    for k in ("chunk", "ids", "vln", "engine"):
+        assert got[k] == want[k]
+    a = ab.parse(["--quick", "--out", str(tmp_path)])
+    assert (a.seeds, a.dataset, a.doc) == (2, tmp_path / "quick-shards", tmp_path / "ablation.md")
+    assert len(ab.runs(a.seeds, a.scarce)) == 12

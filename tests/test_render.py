@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from navida_data.core.actions import Action, Pose
-from navida_data.sources.synthetic import SyntheticConfig, SyntheticSource, load_scene
+from navida_data.sources.synthetic import SyntheticConfig, SyntheticSource
 from navida_data.world.floorplan import CELL_M, COLOURS, generate_floorplan
 from navida_data.world.planner import walkable
 from navida_data.world.render import (
@@ -19,6 +19,7 @@ from navida_data.world.render import (
     _texture,
     texture_atlas,
 )
+from navida_data.world.scene import load_scene
 
 MIN_STEP_CHANGE = 2.0
 """Mean absolute pixel change (0-255, all channels) that every forward step and every 15-degree

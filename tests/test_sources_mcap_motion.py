@@ -13,8 +13,8 @@ import pytest
 from navida_data.core.actions import Action, Pose, Units, rollout
 from navida_data.errors import InputError
 from navida_data.reports.steps import step_checks
-from navida_data.sources.mcap import McapConfig, McapSource
-from navida_data.sources.mcap_topics import ros_to_habitat
+from navida_data.sources.mcap.source import McapConfig, McapSource
+from navida_data.sources.mcap.topics import ros_to_habitat
 from navida_data.stages.ingest import IngestConfig, run_ingest
 from tests.conftest import SHARED
 from tests.mcap_logs import (
@@ -285,7 +285,8 @@ def test_the_card_declares_only_configs_that_hold_rows(tmp_path):
     from navida_data.stages.chunk import run_chunk
     from navida_data.stages.ids import IDSConfig, run_build_ids
     from navida_data.stages.vln import VLNConfig, run_build_vln
-    from navida_data.storage.manifest import card_metadata, load_manifest
+    from navida_data.storage.card import card_metadata
+    from navida_data.storage.manifest import load_manifest
 
     blind = tmp_path / "blind.mcap"
     write_motion_log(blind, motion(LINE), camera=False)  # no camera

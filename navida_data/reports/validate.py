@@ -24,12 +24,12 @@ import pyarrow.parquet as pq
 
 from navida_data.core.actions import VALID_ACTIONS, Action, Units
 from navida_data.core.grammar import Style, SubAction, render
+from navida_data.core.history import history_steps
+from navida_data.core.records import row_records
+from navida_data.engine import tracked
 from navida_data.errors import DatasetError, NavidaError
 from navida_data.reports.steps import is_logged, step_checks
-from navida_data.sources.base import PixelLimitExceeded, image_header
-from navida_data.stages.chunk import row_records
-from navida_data.stages.engine import tracked
-from navida_data.stages.vln import history_steps
+from navida_data.sources.images import PixelLimitExceeded, image_header
 from navida_data.storage import layout
 from navida_data.storage.manifest import load_manifest, require_stage, shard_ids
 from navida_data.storage.model import Manifest
@@ -107,6 +107,19 @@ def _subs(chunk: dict[str, Any]) -> list[SubAction]:
     return [SubAction(int(s["action"]), int(s["count"])) for s in chunk["sub_actions"]]
 
 
+def _check_counts(root: Path, m: Manifest, rep: Report) -> dict[str, Any]:
+    """Input episodes = ingested + rejected, and rejects.jsonl has a line per reject; the counts."""
+    counts = m["stages"]["ingest"]["counts"]
+    rejects_path = root / layout.REJECTS
+    n_rejects = len(rejects_path.read_text().splitlines()) if rejects_path.exists() else 0
+    rep.checked["counts"] += 1
+    if counts["input_episodes"] != counts["ingested"] + counts["rejected"] or n_rejects != counts["rejected"]:
+        rep.add("counts", layout.MANIFEST, None,
+                f"input {counts['input_episodes']} != ingested {counts['ingested']} + rejected "
+                f"{counts['rejected']} (rejects.jsonl has {n_rejects} lines)")
+    return counts
+
+
 def validate(root: Path, hashes: bool = True, replay_tolerance_m: float = REPLAY_TOLERANCE_M) -> Report:
     """Validate the dataset at ``root``; never raises on a bad dataset, reports instead."""
     from navida_data.core.replay import replay_episode
@@ -118,14 +131,7 @@ def validate(root: Path, hashes: bool = True, replay_tolerance_m: float = REPLAY
     chunk_st, vln_st = m["stages"].get("chunk"), m["stages"].get("vln")
     chunk_cfg = chunk_st["config"] if chunk_st else None
     vln_cfg = vln_st["config"] if vln_st else {}
-    counts = m["stages"]["ingest"]["counts"]
-    rejects_path = root / layout.REJECTS
-    n_rejects = len(rejects_path.read_text().splitlines()) if rejects_path.exists() else 0
-    rep.checked["counts"] += 1
-    if counts["input_episodes"] != counts["ingested"] + counts["rejected"] or n_rejects != counts["rejected"]:
-        rep.add("counts", layout.MANIFEST, None,
-                f"input {counts['input_episodes']} != ingested {counts['ingested']} + rejected "
-                f"{counts['rejected']} (rejects.jsonl has {n_rejects} lines)")
+    counts = _check_counts(root, m, rep)
     seen: set[str] = set()
     n_episodes = n_entries = 0
     shards = shard_ids(m)

@@ -120,6 +120,9 @@ class StageEntry(TypedDict):
     """Ingest: fingerprints of the input files and frame directories."""
     num_shards: NotRequired[int]
     """Ingest: the dataset's shard count, which every later stage keeps."""
+    shard_splits: NotRequired[list[str | None]]
+    """Ingest: the split of each shard's episodes (``mixed`` for several, None for none), as the
+    shard jobs wrote them: the dataset card maps each split to its files from it."""
     incomplete_reason: NotRequired[str]
     logs: NotRequired[list[dict[str, Any]]]
     """Ingest of robot logs: per log, the topics and clock used, notes, steps trimmed and every damaged
@@ -185,6 +188,8 @@ class IngestShardRecord(TypedDict):
     """Input episodes covered (kept + rejected)."""
     rejects: list[RejectRecord]
     frameless: int
+    split: NotRequired[str | None]
+    """The split of the shard's trajectories (``mixed`` for several, None when it has none)."""
     entries_with_frames: int
     """Input episodes kept in trajectories that have frames."""
     input: NotRequired[str | None]

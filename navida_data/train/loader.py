@@ -57,7 +57,8 @@ from torch.utils.data import DataLoader, IterableDataset, get_worker_info
 from navida_data.errors import ConfigError, DatasetError
 from navida_data.reader import INTERPOLATIONS, Decode, Reader
 from navida_data.storage import layout
-from navida_data.storage.manifest import shard_splits, stage_files
+from navida_data.storage.card import shard_splits
+from navida_data.storage.manifest import stage_files
 from navida_data.storage.schemas import check_schema, image_bytes_array
 from navida_data.storage.shards import table_schema_name
 

@@ -12,11 +12,13 @@ import base64
 import math
 from typing import Any
 
-import cv2
 import numpy as np
 
 from navida_data.core.actions import wrap_angle
-from navida_data.sources.mcap_decode import field, stamp_ns
+from navida_data.lazy import lazy
+from navida_data.sources.mcap.decode import field, stamp_ns
+
+cv2 = lazy("cv2")  # OpenCV loads on first use: importing this module (for options, --help) does not
 
 IMAGE_SCHEMAS = {
     "sensor_msgs/msg/CompressedImage": "ros_compressed",

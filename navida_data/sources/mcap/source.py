@@ -1,6 +1,6 @@
 """``ingest mcap``: robot logs (MCAP files, rosbag2 directories) become trajectories of atomic actions.
 
-Planning (main process) reads each log once, linearly (:mod:`~navida_data.sources.mcap_io`):
+Planning (main process) reads each log once, linearly (:mod:`~navida_data.sources.mcap.logs`):
 it decodes the pose messages, notes only the time and location of each image message, picks
 the topics (by schema when not given; odometry first among poses; a JSON topic with ``x, y, theta``
 or ``x, y, yaw`` fields is a planar pose topic), picks one clock for everything (``header.stamp``
@@ -19,7 +19,7 @@ each log (topics, clock, notes, steps trimmed, each damaged region) is kept in t
 ingest entry (``logs``) and in each row's ``info``.
 
 Poses are stored in the Habitat convention (y up, yaw about +y; the ROS odometry frame rotated by
-:func:`~navida_data.sources.mcap_topics.ros_to_habitat`): the robot's recorded pose at each step
+:func:`~navida_data.sources.mcap.topics.ros_to_habitat`): the robot's recorded pose at each step
 (interpolated between samples), with its time. An input episode is one segment of a log's pose
 track with motion in it; a segment without motion is listed in ``rejects.jsonl`` as ``no_motion`` (a selection, not bad
 input). Without an instruction the episodes have none and yield IDS triplets only.
@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
@@ -51,11 +52,12 @@ from navida_data.core.discretise import (
     split_track,
 )
 from navida_data.errors import ConfigError, InputError
-from navida_data.sources.base import Frame, Group, Loaded, PlannedSource, check_image, fingerprint_file
+from navida_data.sources.base import Frame, Group, Loaded, PlannedSource, fingerprint_file
 from navida_data.sources.frames import FrameCheck
-from navida_data.sources.mcap_decode import Decoder, Unsupported, cdr_leading_stamp, cdr_pose, decoder_for
-from navida_data.sources.mcap_io import Loc, Problem, Scan, describe_topics, log_files, read_messages
-from navida_data.sources.mcap_topics import (
+from navida_data.sources.images import check_image
+from navida_data.sources.mcap.decode import Decoder, Unsupported, cdr_leading_stamp, cdr_pose, decoder_for
+from navida_data.sources.mcap.logs import Loc, Problem, Scan, describe_topics, log_files, read_messages
+from navida_data.sources.mcap.topics import (
     IMAGE_SCHEMAS,
     INSTRUCTION_SCHEMAS,
     JPEG_QUALITY,
@@ -69,9 +71,19 @@ from navida_data.sources.mcap_topics import (
     pose_sample,
     ros_to_habitat,
 )
+from navida_data.sources.options import option
 from navida_data.storage.model import TrajectoryRow, instruction, trajectory_row
 
-CLOCKS = ("auto", "header", "log")
+
+class Clock(StrEnum):
+    """The clock of a log's poses and images: ``header`` (``header.stamp``), ``log`` (the log
+    time), or ``auto`` (header when the pose and image messages all carry one)."""
+
+    auto = "auto"
+    header = "header"
+    log = "log"
+
+
 CLOCK_JUMP_S = 0.5
 """A header clock whose offset from the log time changes by more than this (or that steps back) is not used."""
 PLANAR_FIELDS = (("x", "y", "theta"), ("x", "y", "yaw"))
@@ -81,30 +93,40 @@ CDR_POSE_KINDS = ("odometry", "pose_stamped", "pose_with_covariance")
 
 @dataclass(frozen=True)
 class McapConfig:
-    """logs: MCAP files or rosbag2 directories (one dataset; an episode never spans two logs)."""
+    """logs: MCAP files or rosbag2 directories (one dataset; an episode never spans two logs;
+    :class:`McapSource` checks that they are)."""
 
-    logs: tuple[Path, ...]
-    image_topic: str | None = None
-    pose_topic: str | None = None
-    pose_fields: tuple[str, str, str] | None = None
-    clock: str = "auto"
-    instruction: str | None = None
-    instruction_topic: str | None = None
-    forward_m: float = 0.25
-    turn_deg: float = 15.0
-    max_gap_s: float | None = None
-    max_deviation_m: float = 0.2
-    split: str = "train"
-    jpeg_quality: int = JPEG_QUALITY
-    check: FrameCheck = field(default_factory=FrameCheck)
+    logs: tuple[Path, ...] = option(argument=True, min_items=1, min_length=1,
+                                    help="MCAP files or rosbag2 directories (metadata.yaml + *.mcap); several "
+                                         "logs are one dataset.")
+    image_topic: str | None = option(None, help="Camera topic (default: found by schema).", min_length=1)
+    pose_topic: str | None = option(None, help="Pose topic (default: found by schema, odometry first).",
+                                    min_length=1)
+    pose_fields: tuple[str, str, str] | None = option(None, min_length=1,
+                                                      help="x,y,yaw field names of a JSON planar pose topic, e.g. "
+                                                           "x,y,theta (ROS frame: x forward, y left).")
+    clock: Clock = option(Clock.auto, help="header (header.stamp) or log (log time); default: header when "
+                                           "images and poses all carry it.")
+    instruction: str | None = option(None, help="Instruction of every episode (none: IDS only).", min_length=1)
+    instruction_topic: str | None = option(None, min_length=1, help="std_msgs/String or JSON topic with the "
+                                           "instruction (the last one before each episode).")
+    forward_m: float = option(0.25, help="Metres per FORWARD.", gt=0.0)
+    turn_deg: float = option(15.0, help="Degrees per TURN.", gt=0.0, le=180.0)
+    max_gap_s: float | None = option(None, gt=0.0, help="Split episodes at time gaps longer than this "
+                                     "(default: max(0.5 s, 5x the median pose interval)).")
+    max_deviation_m: float = option(0.2, gt=0.0, help="Reject an episode whose discretised agent strays "
+                                    "further from the recorded track.")
+    split: str = option("train", help="The split of every episode.", min_length=1)
+    jpeg_quality: int = option(JPEG_QUALITY, help="JPEG quality of raw images encoded once.", ge=1, le=100)
+    check: FrameCheck = option(default_factory=FrameCheck, group=True)
 
     def __post_init__(self) -> None:
         if not self.logs:
             raise ConfigError("ingest mcap: give at least one LOG.mcap or rosbag2 directory")
-        for p in self.logs:
-            log_files(p)
-        if self.clock not in CLOCKS:
-            raise ConfigError(f"--clock must be header or log (or auto), got {self.clock!r}")
+        try:
+            object.__setattr__(self, "clock", Clock(self.clock))
+        except ValueError:
+            raise ConfigError(f"--clock must be header or log (or auto), got {self.clock!r}") from None
         if self.instruction is not None and self.instruction_topic is not None:
             raise ConfigError("give --instruction or --instruction-topic, not both")
         if self.instruction is not None and not self.instruction.strip():
@@ -215,6 +237,8 @@ class McapSource(PlannedSource):
 
     def __init__(self, cfg: McapConfig) -> None:
         super().__init__()
+        for p in cfg.logs:  # each log is a file or a rosbag2 directory (a ConfigError names it)
+            log_files(p)
         self.cfg = cfg
         self.plans: list[LogPlan] = []
         self._json_candidates: dict[str, list[str]] = {}
@@ -236,6 +260,11 @@ class McapSource(PlannedSource):
         self.tasks()
         return [p.record() for p in self.plans]
 
+    def log_plans(self) -> list[LogPlan]:
+        """What planning found in each log (the topics, the clock, the damage), planning first."""
+        self.tasks()
+        return self.plans
+
     def _plan(self) -> Iterator[tuple[str, str, Any, Any] | InputError]:
         self.plans = []
         stems: dict[str, int] = {}
@@ -249,7 +278,6 @@ class McapSource(PlannedSource):
     def _scan(self, files: list[Path]) -> tuple[Scan, dict[tuple[int, int], _Topic], dict[tuple[int, int], int],
                                                 dict[tuple[int, int], str], list[tuple[int, str]]]:
         """One linear pass: pose samples of every pose candidate, time and location of every image."""
-        cfg = self.cfg
         scan = Scan(files)
         topics: dict[tuple[int, int], _Topic | None] = {}
         decoders: dict[tuple[int, int], Decoder | None] = {}
@@ -309,24 +337,9 @@ class McapSource(PlannedSource):
             dec = decoder(key)
             if dec is None:
                 continue
-            try:
-                msg = dec(data)
-                if t.kind in ("tf", "tf_static"):
-                    samples = chain.add(msg)
-                elif t.kind == "planar_json?":
-                    t.fields = next((f for f in ([cfg.pose_fields] if cfg.pose_fields else PLANAR_FIELDS)
-                                     if has_planar_fields(msg, f)), None)
-                    if t.fields is None:
-                        topics[key] = None
-                        self._json_candidates[t.topic] = sorted(msg) if isinstance(msg, dict) else []
-                        continue
-                    t.kind = "planar_json"
-                    samples = [s for s in [pose_sample(t.kind, msg, t.fields)] if s is not None]
-                else:
-                    s = pose_sample(t.kind, msg, t.fields or cfg.pose_fields)
-                    samples = [s] if s is not None else []
-            except Exception:
-                t.errors += 1
+            samples = self._pose_samples(t, dec, data, chain)
+            if samples is None:
+                topics[key] = None
                 continue
             if t.kind == "tf_static":
                 continue
@@ -336,6 +349,28 @@ class McapSource(PlannedSource):
                 t.poses.append(pose)
         found = {k: v for k, v in topics.items() if v is not None}
         return scan, found, counts, unsupported, instructions
+
+    def _pose_samples(self, t: _Topic, dec: Decoder, data: Any, chain: TFChain) -> list[Any] | None:
+        """The pose samples of one message (none when it cannot be read: counted in ``t.errors``), or
+        None when a JSON topic turns out to hold no planar pose."""
+        cfg = self.cfg
+        try:
+            msg = dec(data)
+            if t.kind in ("tf", "tf_static"):
+                return list(chain.add(msg))
+            if t.kind == "planar_json?":
+                t.fields = next((f for f in ([cfg.pose_fields] if cfg.pose_fields else PLANAR_FIELDS)
+                                 if has_planar_fields(msg, f)), None)
+                if t.fields is None:
+                    self._json_candidates[t.topic] = sorted(msg) if isinstance(msg, dict) else []
+                    return None
+                t.kind = "planar_json"
+                return [s for s in [pose_sample(t.kind, msg, t.fields)] if s is not None]
+            s = pose_sample(t.kind, msg, t.fields or cfg.pose_fields)
+            return [s] if s is not None else []
+        except Exception:
+            t.errors += 1
+            return []
 
     def _classify(self, scan: Scan, key: tuple[int, int]) -> _Topic | None:
         cfg = self.cfg

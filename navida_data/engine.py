@@ -27,11 +27,12 @@ import time
 from collections import deque
 from collections.abc import Callable, Generator, Iterable, Iterator, Sized
 from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from functools import cache
 from typing import TYPE_CHECKING, Any, Protocol, TypeVar
 
-from navida_data.errors import ConfigError
+from navida_data.errors import ConfigError, WorkerDied
 
 if TYPE_CHECKING:
     from rich.console import Console
@@ -72,7 +73,11 @@ class EngineConfig:
             raise ConfigError(f"workers must be >= 0, got {self.workers}")
 
 
-def make_engine(cfg: EngineConfig | Engine | int | None = None) -> Engine:
+EngineLike = Engine | EngineConfig | int | None
+"""An engine, its config, or a number of local workers (0 or None: one per core)."""
+
+
+def make_engine(cfg: EngineLike = None) -> Engine:
     """The engine for ``cfg``: an :class:`EngineConfig`, an engine (returned as is), or a number
     of local workers (0 or None: one per core)."""
     if cfg is None or isinstance(cfg, int):
@@ -91,9 +96,16 @@ def _watch_parent(parent: int) -> None:
         time.sleep(0.5)
 
 
-def _worker_init(parent: int) -> None:
+_slots: Any = None
+"""In a pool worker: the pool's shared array of (worker pid, index of the job it runs) pairs, so the
+main process can say which job a worker that died was running."""
+
+
+def _worker_init(parent: int, slots: Any = None) -> None:
     """Make a pool worker die with its parent: PR_SET_PDEATHSIG where Linux has it, and a thread
     that watches the parent pid everywhere (also covers a parent that died before prctl)."""
+    global _slots
+    _slots = slots
     try:
         import ctypes
 
@@ -104,6 +116,54 @@ def _worker_init(parent: int) -> None:
     if os.getppid() != parent:
         os._exit(1)
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="navida-parent-watch").start()
+
+
+def _tracked_call(fn: Callable[[T], R], index: int, job: T) -> R:
+    """``fn(job)`` in a pool worker, after noting in the shared slots that this worker runs job ``index``."""
+    s = _slots
+    if s is not None:
+        pid = os.getpid()
+        with s.get_lock():
+            for i in range(0, len(s), 2):
+                if s[i] in (0, pid):
+                    s[i], s[i + 1] = pid, index
+                    break
+    return fn(job)
+
+
+def describe_job(job: Any) -> str:
+    """A job as an error names it: ``shard 3 of stage chunk`` (any job with ``shard``/``stage``)."""
+    shard, stage = getattr(job, "shard", None), getattr(job, "stage", None)
+    if shard is None:
+        return "a job"
+    return f"shard {shard}" + (f" of stage {stage}" if stage else "")
+
+
+def _how(code: int | None) -> str:
+    if code is None:
+        return "it stopped answering"
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}; SIGKILL is often the out-of-memory killer"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit code {code}"
+
+
+def _worker_died(procs: dict[int, Any], slots: Any, jobs: dict[int, Any]) -> WorkerDied:
+    """The error that names the job of the worker that died first (the pool then stops the others
+    with SIGTERM)."""
+    for p in procs.values():
+        p.join(5)
+    codes = {pid: p.exitcode for pid, p in procs.items()}
+    dead = [pid for pid, c in codes.items() if c not in (0, -signal.SIGTERM)] or list(codes)
+    with slots.get_lock():
+        running = {slots[i]: slots[i + 1] for i in range(0, len(slots), 2) if slots[i]}
+    named = [(pid, running[pid]) for pid in dead if pid in running and running[pid] in jobs]
+    if not named:
+        return WorkerDied("one of " + ", ".join(describe_job(j) for j in jobs.values()), "unknown cause")
+    pid, index = named[0]
+    return WorkerDied(describe_job(jobs[index]), _how(codes[pid]))
 
 
 class LocalEngine:
@@ -123,21 +183,34 @@ class LocalEngine:
     @staticmethod
     def _pool_map(fn: Callable[[T], R], jobs: Iterable[T], n: int) -> Iterator[R]:
         ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context("spawn")
-        pool = ProcessPoolExecutor(n, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(),))
-        window: deque[Future[R]] = deque()
+        slots = ctx.Array("q", 4 * n)
+        pool = ProcessPoolExecutor(n, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(), slots))
+        window: deque[tuple[int, Future[R]]] = deque()
+        in_flight: dict[int, T] = {}
         clean = False
+
+        def result() -> R:
+            index, fut = window.popleft()
+            try:
+                r = fut.result()
+            except BrokenProcessPool:
+                raise _worker_died(dict(getattr(pool, "_processes", None) or {}), slots, in_flight) from None
+            del in_flight[index]
+            return r
+
         try:
-            for job in jobs:
-                window.append(pool.submit(fn, job))
+            for index, job in enumerate(jobs):
+                in_flight[index] = job
+                window.append((index, pool.submit(_tracked_call, fn, index, job)))
                 if len(window) >= 4 * n:
-                    yield window.popleft().result()
+                    yield result()
             while window:
-                yield window.popleft().result()
+                yield result()
             clean = True
         finally:
             # on an error or an abandoned iterator: drop queued jobs, let running ones finish, and
             # join the pool here (not from a garbage-collector pass in another thread)
-            for f in window:
+            for _, f in window:
                 f.cancel()
             pool.shutdown(wait=True, cancel_futures=not clean)
 
@@ -165,8 +238,12 @@ class RayEngine:
             if address:
                 ray.init(address=address, **kw)
             else:
-                ray.init(num_cpus=workers or None, **kw)
-                _start_reaper()
+                mark = _start_reaper()  # first: a kill during ray.init leaves nothing behind either
+                try:
+                    ray.init(num_cpus=workers or None, **kw)
+                finally:
+                    if mark:
+                        os.environ.pop(mark, None)  # Ray's processes have it; later children need not
         cpus = int(ray.cluster_resources().get("CPU", 1))
         self.workers = min(workers, cpus) if workers > 0 else cpus
         self._call: Any = ray.remote(max_retries=max_retries)(_call)
@@ -183,8 +260,15 @@ class RayEngine:
             while window:
                 yield self._get(window.popleft())
         finally:
+            # on an error or an abandoned iterator: cancel what is still in flight, then take every
+            # result, so no failed task is left for Ray to print as an "Unhandled error" traceback
             for ref in window:
                 ray.cancel(ref)
+            for ref in window:
+                try:
+                    ray.get(ref)
+                except Exception:  # noqa: BLE001 - a cancelled or failed task: already accounted for
+                    pass
 
     def _get(self, ref: Any) -> Any:
         try:
@@ -200,61 +284,53 @@ def _call(fn: Callable[[T], R], job: T) -> R:
     return fn(job)
 
 
-# Waits for the driver to exit (its stdin pipe closes, however the driver died), meanwhile noting
-# the local raylet's children (workers, and the node agents that a SIGKILLed driver leaves running
-# for about a minute while they try to report the raylet's death to the dead GCS); then SIGKILLs
-# those still alive (same pid and start time).
+# Waits for the driver to exit (its stdin pipe closes, however the driver died), then, for two
+# seconds, SIGKILLs every process whose environment holds the driver's marker: the processes of the
+# local Ray that the driver started (GCS, raylet, workers, dashboard and runtime-env agents) inherit
+# it from the driver, so they are found even when the driver died in the middle of ray.init.
 _REAPER = r"""
-import os, select, sys
-raylet = int(sys.argv[1])
-def stat(pid):
-    try:
-        with open("/proc/%d/stat" % pid) as f:
-            rest = f.read().rsplit(")", 1)[1].split()
-        return int(rest[1]), rest[19]
-    except (OSError, IndexError, ValueError):
-        return None
-first = stat(raylet)
-seen = {raylet: first[1]} if first else {}
-while True:
-    st = stat(raylet)
-    if first and st and st[1] == first[1]:  # only while that raylet lives (its pid is not reused)
-        for d in os.listdir("/proc"):
-            if d.isdigit():
-                st = stat(int(d))
-                if st is not None and st[0] == raylet:
-                    seen.setdefault(int(d), st[1])
-    if select.select([0], [], [], 0.5)[0] and not os.read(0, 1):
-        break
-for pid, start in seen.items():
-    st = stat(pid)
-    if st is not None and st[1] == start:
-        try:
-            os.kill(pid, 9)
-        except OSError:
-            pass
+import os, select, sys, time
+mark = ("%s=%s" % (sys.argv[1], sys.argv[2])).encode() + b"\0"
+while not (select.select([0], [], [], 1.0)[0] and not os.read(0, 1)):
+    pass
+end = time.monotonic() + 2.0
+while time.monotonic() < end:
+    for d in os.listdir("/proc"):
+        if d.isdigit() and int(d) != os.getpid():
+            try:
+                with open("/proc/%s/environ" % d, "rb") as f:
+                    env = b"\0" + f.read()
+            except OSError:
+                continue
+            if b"\0" + mark in env:
+                try:
+                    os.kill(int(d), 9)
+                except OSError:
+                    pass
+    time.sleep(0.2)
 """
 
+REAPER_MARK = "NAVIDA_RAY_DRIVER"
+"""The environment variable whose value marks the processes of a local Ray this process started."""
 
 _reapers: list[subprocess.Popen[bytes]] = []  # held for the life of the process: the pipe closes at its exit
 
 
-def _start_reaper() -> None:
-    """For a local Ray this process started: a small process that stops the raylet's children when
-    this process exits, even by SIGKILL (Ray's own fate sharing stops the raylet and the GCS at
-    once, and its workers within about a second, but not its node agents). Linux only."""
+def _start_reaper() -> str | None:
+    """Before a local Ray is started: a small process that stops every process of that Ray when this
+    process exits, even by SIGKILL and even during start-up (Ray's own fate sharing stops the raylet
+    and the GCS at once, and its workers within about a second, but not its node agents). Sets the
+    marker in this process's environment for ``ray.init`` to pass on; returns the variable to
+    remove after start-up, or None where there is no ``/proc`` (not Linux)."""
     if not os.path.isdir("/proc/self"):  # pragma: no cover - not Linux
-        return
-    try:
-        from ray._private import ray_constants, worker
-
-        node: Any = worker._global_node
-        raylet = node.all_processes[ray_constants.PROCESS_TYPE_RAYLET][0].process.pid
-    except (AttributeError, KeyError, IndexError):  # pragma: no cover - another Ray version
-        return
-    _reapers.append(subprocess.Popen([sys.executable, "-c", _REAPER, str(raylet)], stdin=subprocess.PIPE,
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        return None
+    value = f"{os.getpid()}-{time.time_ns()}"
+    env = {k: v for k, v in os.environ.items() if k != REAPER_MARK}
+    _reapers.append(subprocess.Popen([sys.executable, "-c", _REAPER, REAPER_MARK, value], stdin=subprocess.PIPE,
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
                                      start_new_session=True))
+    os.environ[REAPER_MARK] = value
+    return REAPER_MARK
 
 
 def ordered_map(fn: Callable[[T], R], items: Iterable[T], workers: int = 1) -> Iterator[R]:

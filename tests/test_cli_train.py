@@ -26,6 +26,7 @@ def test_train_then_evaluate(synth_val_dataset, tmp_path):
                             "--batch-size", "2", "--out", str(ck)])
     assert r.exit_code == 0, r.output
     assert "loss (last 10 steps)" in r.output and ck.exists()
+    assert (tmp_path / "ck.pt.curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"   # learning curves beside it
     r = runner.invoke(app, ["eval-nav", str(ck), str(synth_val_dataset), "--split", "val_unseen",
                             "--max-episodes", "1", "--max-steps", "10", "--plots", str(tmp_path / "plots"),
                             "--baselines"])

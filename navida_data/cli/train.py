@@ -88,6 +88,11 @@ def train(
     rows["steps/s, samples/s"] = f"{t['steps_per_s']:.2f}, {t['samples_per_s']:.1f}"
     shares = (f"{100 * t['share'][k]:.0f}%" for k in ("data", "step", "val"))
     rows["time: batches / steps / validation"] = " / ".join(shares)
+    from navida_data.train.plot import draw_learning_curve
+
+    rows["learning curves"] = str(draw_learning_curve(
+        ck.losses, ck.val_losses, out.with_name(out.name + ".curve.png"), ck.best_step if ck.best else None,
+        f"{out.name}: {cfg.objective.value}, {len(ck.episodes)} training episodes, batch {cfg.batch_size}"))
     console.print(kv_table(f"train → {out}", rows))
 
 

@@ -280,17 +280,18 @@ def _call(fn: Callable[[T], R], job: T) -> R:
     return fn(job)
 
 
-# Waits for the driver to exit (its stdin pipe closes, however the driver died), then, for two
-# seconds, SIGKILLs every process whose environment holds the driver's marker: the processes of the
-# local Ray that the driver started (GCS, raylet, workers, dashboard and runtime-env agents) inherit
-# it from the driver, so they are found even when the driver died in the middle of ray.init.
+# Waits for the driver to exit (its stdin pipe closes, however the driver died), then SIGKILLs every
+# process whose environment holds the driver's marker, for at least two seconds and until none has
+# been found for one (a process a dying raylet starts late is caught too; 15 s at most): the
+# processes of the local Ray that the driver started (GCS, raylet, workers, dashboard and runtime-env
+# agents) inherit it from the driver, so they are found even when the driver died in ray.init.
 _REAPER = r"""
 import os, select, sys, time
 mark = ("%s=%s" % (sys.argv[1], sys.argv[2])).encode() + b"\0"
 while not (select.select([0], [], [], 1.0)[0] and not os.read(0, 1)):
     pass
-end = time.monotonic() + 2.0
-while time.monotonic() < end:
+start = quiet = time.monotonic()
+while time.monotonic() - start < 2.0 or (time.monotonic() - quiet < 1.0 and time.monotonic() - start < 15.0):
     for d in os.listdir("/proc"):
         if d.isdigit() and int(d) != os.getpid():
             try:
@@ -301,6 +302,7 @@ while time.monotonic() < end:
             if b"\0" + mark in env:
                 try:
                     os.kill(int(d), 9)
+                    quiet = time.monotonic()
                 except OSError:
                     pass
     time.sleep(0.2)

@@ -15,8 +15,9 @@ import numpy as np
 from benchmarks import old_render
 from benchmarks.common import Context, Result
 from navida_data.core.actions import Action, Pose
-from navida_data.sources.synthetic import SyntheticConfig, SyntheticSource, load_scene
+from navida_data.sources.synthetic import SyntheticConfig, SyntheticSource
 from navida_data.world import render
+from navida_data.world.scene import load_scene
 
 GOAL_RATIO = 10.0
 LIMIT_MS = 4.0

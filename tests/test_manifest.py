@@ -96,7 +96,7 @@ def _build_kind(kind: str, tmp: Path) -> Path:
         samples = frames is not None
         src = VLNCESource(VLNCEConfig(ep, gt, frames))
     else:
-        from navida_data.sources.mcap import McapConfig, McapSource
+        from navida_data.sources.mcap.source import McapConfig, McapSource
         from tests.conftest import SHARED
         from tests.mcap_logs import write_log
 
@@ -152,7 +152,7 @@ def test_the_card_snippet_runs_and_every_declared_config_loads(kind, with_val, t
 
 
 def test_real_source_license_is_stated_per_source(tmp_path):
-    from navida_data.storage.manifest import LICENSES, card_data
+    from navida_data.storage.card import LICENSES, card_data
 
     m = load_manifest(tmp_path, required=False)
     m["stages"]["ingest"] = {"complete": True, "source": {"source": "vlnce"},
@@ -193,7 +193,7 @@ def hub_card_text(m, shard_split):
     from huggingface_hub import DatasetCard, DatasetCardData
 
     from navida_data.storage import layout
-    from navida_data.storage.manifest import _card_configs, _schema_name, _size_category, _split_order, card_text
+    from navida_data.storage.card import _card_configs, _schema_name, _size_category, _split_order, card_text
     from navida_data.storage.schemas import get_schema
 
     stages = m.get("stages", {})
@@ -219,7 +219,8 @@ def hub_card_text(m, shard_split):
             splits=datasets.SplitDict(split_infos), download_size=size, dataset_size=size, config_name=table)
         if table in ("ids", "vln"):
             samples += sum(i.num_examples for i in split_infos.values())
-    from navida_data.storage.manifest import LICENSES, source_kind
+    from navida_data.storage.card import LICENSES
+    from navida_data.storage.manifest import source_kind
 
     kind = source_kind(m)
     license_id, _, link = LICENSES.get(kind, ("other", "", ""))
@@ -284,7 +285,7 @@ def _manifest_variants(m):
 
 
 def test_card_is_byte_identical_to_what_huggingface_hub_and_datasets_write(with_val, synth_dataset):
-    from navida_data.storage.manifest import card_metadata, card_text, shard_splits
+    from navida_data.storage.card import card_metadata, card_text, shard_splits
 
     checked = 0
     for root in (with_val, synth_dataset):
@@ -299,6 +300,39 @@ def test_card_is_byte_identical_to_what_huggingface_hub_and_datasets_write(with_
                 checked += 1
         assert (root / "README.md").read_text() == hub_card_text(m, splits)
     assert checked == 36
+
+
+def test_the_card_is_written_once_per_stage_from_the_recorded_splits(tmp_path, monkeypatch):
+    """Ingest records each shard's split in its entry; the card maps splits to files from it, once
+    per stage, without opening a trajectories shard."""
+    import pyarrow.parquet as pq
+
+    from navida_data.core.hpac import HPACConfig
+    from navida_data.sources.synthetic import SyntheticConfig, SyntheticSource
+    from navida_data.stages import runner
+    from navida_data.stages.chunk import run_chunk
+    from navida_data.stages.ingest import IngestConfig, run_ingest
+    from navida_data.storage import card
+
+    d = tmp_path / "d"
+    cards = []
+    real_write = runner.write_card
+    monkeypatch.setattr(runner, "write_card", lambda root, m: (cards.append(root), real_write(root, m)))
+
+    def no_reading(*a, **k):
+        raise AssertionError("the card read a trajectories shard")
+
+    monkeypatch.setattr(card, "_read_shard_splits", no_reading)
+    run_ingest(SyntheticSource(SyntheticConfig(episodes=6, seed=0, episodes_per_scene=2, val_every=3)), d,
+               IngestConfig(max_episodes=2), engine=1)
+    m = load_manifest(d)
+    want = [sorted(set(pq.read_table(d / f["path"]).column("split").to_pylist()))
+            for f in m["stages"]["ingest"]["files"]["trajectories"]]
+    assert [[s] for s in m["stages"]["ingest"]["shard_splits"]] == want and ["val_unseen"] in want
+    run_chunk(d, HPACConfig(seed=0), engine=1)
+    run_chunk(d, HPACConfig(seed=1), engine=1)  # another config: cleared, then made again
+    assert len(cards) == 3
+    assert "split: val_unseen" in (d / "README.md").read_text()
 
 
 def test_hub_features_frames_are_images_and_actions_are_named(with_val):

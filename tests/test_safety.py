@@ -624,7 +624,7 @@ def test_ray_processes_are_gone_within_5_s_of_a_driver_killed_during_start_up(tm
     pytest.importorskip("ray", reason="Ray is not installed (pip install 'navida-data[ray]')")
     marker = f"NAVIDA_TEST_RAY_MARK={uuid.uuid4().hex}"
     env = {**os.environ, marker.split("=")[0]: marker.split("=")[1], "PYTHONPATH": str(Path(__file__).parents[1])}
-    script = "from navida_data.stages.engine import EngineConfig, make_engine; make_engine(EngineConfig('ray', 1))\n" \
+    script = "from navida_data.engine import EngineConfig, make_engine; make_engine(EngineConfig('ray', 1))\n" \
              "import time; time.sleep(600)"
     driver = subprocess.Popen([sys.executable, "-c", script], env=env, stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL, start_new_session=True)
@@ -670,7 +670,7 @@ def test_a_failed_ray_map_leaves_no_unhandled_error(monkeypatch):
     ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'navida-data[ray]')")
     from ray._private import worker
 
-    from navida_data.stages.engine import EngineConfig, make_engine
+    from navida_data.engine import EngineConfig, make_engine
 
     unhandled: list[Exception] = []
     monkeypatch.setattr(worker, "_unhandled_error_handler", unhandled.append)
@@ -700,7 +700,7 @@ def test_the_ray_reaper_stops_what_the_driver_started_before_ray_init_returned(t
 
     pidfile = tmp_path / "pid"
     script = ("import os, subprocess, sys, time\n"
-              "from navida_data.stages.engine import _start_reaper\n"
+              "from navida_data.engine import _start_reaper\n"
               "_start_reaper()\n"
               "p = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(600)'], start_new_session=True)\n"
               f"open({str(pidfile)!r}, 'w').write(str(p.pid))\n"

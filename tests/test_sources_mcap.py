@@ -13,8 +13,8 @@ from navida_data.core.actions import heading
 from navida_data.core.discretise import BACK_TUBE
 from navida_data.core.hpac import HPACConfig
 from navida_data.errors import InputError
-from navida_data.sources.mcap import McapConfig, McapSource
-from navida_data.sources.mcap_topics import encode_raw, quaternion_yaw, ros_to_habitat
+from navida_data.sources.mcap.source import McapConfig, McapSource
+from navida_data.sources.mcap.topics import encode_raw, quaternion_yaw, ros_to_habitat
 from navida_data.stages.chunk import run_chunk
 from navida_data.stages.ingest import IngestConfig, run_ingest
 from tests.conftest import SHARED
@@ -78,7 +78,7 @@ def test_raw_images_honour_step_and_encoding():
 
 def test_real_turtlebot_log_two_episodes_at_the_gap(tmp_path):
     src, res, rows, out = ingest(tmp_path, TURTLEBOT)
-    plan = src.plans[0]
+    plan = src.log_plans()[0]
     assert (plan.pose_topic, plan.clock, plan.image_topic) == ("/odom", "header", None)
     assert res.ingested == 2 and res.rejected == 0 and len(rows) == 2
     infos = [json.loads(r["info"]) for r in rows]
@@ -132,7 +132,7 @@ def test_generated_logs_recover_the_true_actions_and_images(tmp_path, kind, writ
     src, res, rows, out = ingest(tmp_path, log, **read)
     assert [r["actions"] for r in rows] == list(TRUTH)
     assert [r["timestamps_ns"] for r in rows] == d.anchors_ns
-    assert src.plans[0].clock == ("log" if kind == "planar_json" else "header")
+    assert src.log_plans()[0].clock == ("log" if kind == "planar_json" else "header")
     frames = dict(d.frames)
     for r, anchors in zip(rows, d.anchors_ns):
         got = frames_of(out, r["episode_id"])
@@ -154,7 +154,7 @@ def test_truncated_log_is_read_as_far_as_it_goes(tmp_path):
     data = full.read_bytes()
     cut.write_bytes(data[:int(len(data) * 0.8)])
     src, res, rows, _ = ingest(tmp_path, cut)
-    assert [p.kind for p in src.plans[0].problems] == ["truncated"]
+    assert [p.kind for p in src.log_plans()[0].problems] == ["truncated"]
     assert rows[0]["actions"] == TRUTH[0]  # the first episode lies wholly before the cut
     assert len(rows) == 2 and len(rows[1]["actions"]) < len(TRUTH[1])
 
@@ -166,13 +166,14 @@ def test_corrupt_chunk_is_skipped_and_reported(tmp_path):
     bad = tmp_path / "bad.mcap"
     off = corrupt_chunk(full, bad, n - 3)  # a chunk in the second episode
     src, res, rows, out = ingest(tmp_path, bad, max_reject_fraction=1.0)
-    (prob,) = src.plans[0].problems
+    (prob,) = src.log_plans()[0].problems
     assert prob.kind == "corrupt_chunk" and prob.offset == off and "skipped" in prob.message
     assert rows[0]["actions"] == TRUTH[0]
     # the rest is kept: the second episode is split at the hole, and its end survives
     assert len(rows) >= 2
     d = drive()
-    assert src.plans[0].span_ns[1] == d.poses[-1][0] and 0.8 * len(d.poses) < src.plans[0].pose_samples < len(d.poses)
+    plan = src.log_plans()[0]
+    assert plan.span_ns[1] == d.poses[-1][0] and 0.8 * len(d.poses) < plan.pose_samples < len(d.poses)
 
 
 def test_episode_too_far_from_the_track_is_rejected(tmp_path):
@@ -249,7 +250,7 @@ def test_cli_ingest_mcap_prints_the_topics_and_vln_skips_episodes_without_instru
 
 def test_pipeline_file_with_the_mcap_source(tmp_path):
     from navida_data.errors import ConfigError
-    from navida_data.stages.pipeline import load_pipeline
+    from navida_data.pipeline import load_pipeline
 
     log = tmp_path / "robot.mcap"
     write_log(log, "planar_json")
@@ -274,8 +275,8 @@ def test_in_place_cdr_pose_reading_equals_full_decoding():
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    from navida_data.sources.mcap_decode import cdr_pose
-    from navida_data.sources.mcap_topics import pose_sample
+    from navida_data.sources.mcap.decode import cdr_pose
+    from navida_data.sources.mcap.topics import pose_sample
 
     kinds = {"/odom": "odometry", "/amcl_pose": "pose_with_covariance"}
     n = 0
@@ -294,7 +295,7 @@ def test_decoders_for_idl_custom_and_empty_schemas():
     from mcap.records import Channel, Schema
     from mcap_ros2._dynamic import serialize_dynamic
 
-    from navida_data.sources.mcap_decode import Unsupported, decoder_for
+    from navida_data.sources.mcap.decode import Unsupported, decoder_for
 
     idl = ("module my_msgs { module msg { struct Waypoint { double x; double y; string label; }; }; };\n")
     text = "float64 x\nfloat64 y\nstring label\n"
@@ -314,7 +315,7 @@ def test_clock_option_and_a_fixed_instruction(tmp_path):
     log = tmp_path / "robot.mcap"
     d = write_log(log, "cdr_odom")
     src, _, rows, _ = ingest(tmp_path, log, clock="log", instruction="Go to the kitchen.")
-    assert src.plans[0].clock == "log" and [r["actions"] for r in rows] == list(TRUTH)
+    assert src.log_plans()[0].clock == "log" and [r["actions"] for r in rows] == list(TRUTH)
     assert [r["timestamps_ns"] for r in rows] == d.anchors_ns  # the generated log times = its stamps
     assert all(r["instructions"][0]["text"] == "Go to the kitchen." for r in rows)
     planar = tmp_path / "planar.mcap"

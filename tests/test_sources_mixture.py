@@ -14,8 +14,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from navida_data.errors import ConfigError, DatasetError
+from navida_data.pipeline import load_pipeline
 from navida_data.stages.build import build, run_pipeline
-from navida_data.stages.pipeline import load_pipeline
 from navida_data.storage.manifest import load_manifest
 from navida_data.storage.shards import shard_files
 from tests.conftest import R2R_VAL_SEEN

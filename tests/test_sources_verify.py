@@ -10,9 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from navida_data.errors import InputError
-from navida_data.sources import base
-from navida_data.sources.base import check_image, scan_header
+from navida_data.sources import images
 from navida_data.sources.frames import FrameCheck, read_frames
+from navida_data.sources.images import check_image, scan_header
 from tests.fixtures import image
 
 KINDS = ["flip", "insert", "cut", "header", "garbage", "multi", "cut_eoi", "restart", "zeros"]
@@ -71,8 +71,8 @@ def test_a_frame_with_a_known_header_gets_the_decodes_verdict(corruption: tuple[
 
 def test_only_a_new_header_is_decoded(monkeypatch: pytest.MonkeyPatch) -> None:
     calls: list[int] = []
-    real = base._decodes
-    monkeypatch.setattr(base, "_decodes", lambda *a: calls.append(1) or real(*a))
+    real = images._decodes
+    monkeypatch.setattr(images, "_decodes", lambda *a: calls.append(1) or real(*a))
     verified: dict[bytes, tuple[int, int]] = {}
     for k in range(10):
         check_image(image(k, "jpg", 64, 48), "f.jpg", "e", verified=verified)
@@ -89,8 +89,8 @@ def test_a_known_header_with_a_marker_in_its_scan_is_decoded(monkeypatch: pytest
     data = image(1, "jpg", 64, 48)
     verified = {data[:scan_header(data)]: (64, 48)}
     calls: list[int] = []
-    real = base._decodes
-    monkeypatch.setattr(base, "_decodes", lambda *a: calls.append(1) or real(*a))
+    real = images._decodes
+    monkeypatch.setattr(images, "_decodes", lambda *a: calls.append(1) or real(*a))
     mid = (scan_header(data) + len(data)) // 2  # type: ignore[operator]
     assert verdict(data[:mid] + b"\xff\xd8" + data[mid:], "reduced", verified)[0] == "bad_image"
     assert calls == [1]
@@ -98,8 +98,8 @@ def test_a_known_header_with_a_marker_in_its_scan_is_decoded(monkeypatch: pytest
 
 def test_read_frames_decodes_an_episodes_camera_once(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     calls: list[int] = []
-    real = base._decodes
-    monkeypatch.setattr(base, "_decodes", lambda *a: calls.append(1) or real(*a))
+    real = images._decodes
+    monkeypatch.setattr(images, "_decodes", lambda *a: calls.append(1) or real(*a))
     paths = []
     for k in range(12):
         (tmp_path / f"frame_{k}.jpg").write_bytes(image(k, "jpg", 64, 48))

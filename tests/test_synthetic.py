@@ -55,11 +55,11 @@ def test_frames_of_another_renderer_are_refused_not_mixed(tmp_path, monkeypatch)
     """The renderer's version is part of the ingest identity: a dataset of older frames is refused with
     a message (ingest and closed-loop evaluation alike), and rebuilt whole with --overwrite."""
     from navida_data.errors import DatasetError
-    from navida_data.sources.synthetic import check_render_version
     from navida_data.stages.ingest import IngestConfig, run_ingest
     from navida_data.storage.manifest import load_manifest
     from navida_data.train.env import iter_episodes
     from navida_data.world import render
+    from navida_data.world.scene import check_render_version
 
     def ingest(**kw):
         return run_ingest(SyntheticSource(SyntheticConfig(episodes=1, val_every=0)), tmp_path / "d",

@@ -2,7 +2,7 @@
 
 An episode is a trajectory row of a dataset built from the synthetic source (``scene_id``
 ``synth-s{seed}-scene{k}``): the environment rebuilds its floor plan and renderer exactly as ingest
-did (:func:`navida_data.sources.synthetic.load_scene`), resets the agent to the episode's start pose
+did (:func:`navida_data.world.scene.load_scene`), resets the agent to the episode's start pose
 and renders every view as ingest stored its frames (320x240 JPEG, quality 90).
 
 Kinematics: FORWARD moves 0.25 m along the heading, TURN_LEFT/RIGHT turn 15 degrees (the episode's
@@ -30,11 +30,11 @@ import numpy as np
 
 from navida_data.core.actions import Action, Pose, Units, heading, wrap_angle
 from navida_data.errors import DatasetError
-from navida_data.sources.synthetic import check_render_version, load_scene
 from navida_data.storage.manifest import load_manifest, shard_ids
 from navida_data.storage.shards import read_shard
 from navida_data.train.metrics import EpisodeMetrics, dedup, episode_metrics
 from navida_data.world.geodesic import AGENT_RADIUS_M, DistanceField, blocked, geodesic_m
+from navida_data.world.scene import check_render_version, load_scene
 
 MAX_STEPS = 500
 __all__ = ["AGENT_RADIUS_M", "MAX_STEPS", "NavEnv", "NavEpisode", "iter_episodes"]

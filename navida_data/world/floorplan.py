@@ -10,8 +10,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
+
+from navida_data.lazy import lazy
+
+cv2 = lazy("cv2")  # OpenCV loads on first use: importing this module (for options, --help) does not
 
 CELL_M = 0.25
 DOOR_CELLS = 5

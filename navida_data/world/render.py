@@ -29,11 +29,13 @@ from __future__ import annotations
 import math
 from functools import lru_cache
 
-import cv2
 import numpy as np
 
 from navida_data.core.actions import Pose
+from navida_data.lazy import lazy
 from navida_data.world.floorplan import CELL_M, COLOURS, WALL, WALL_TEXTURES, FloorPlan
+
+cv2 = lazy("cv2")  # OpenCV loads on first use: importing this module (for options, --help) does not
 
 WIDTH, HEIGHT = 320, 240
 HFOV_DEG = 90.0

@@ -404,8 +404,8 @@ def scene_walls(row: Mapping[str, Any]) -> tuple[list[Rect], list[Rect]] | None:
     if str(row["source"]).split("/")[0] != "synthetic":  # synthetic, or a mixture's synthetic/<input>
         return None
     from navida_data.errors import InputError
-    from navida_data.sources.synthetic import load_scene
     from navida_data.world.floorplan import wall_rects
+    from navida_data.world.scene import load_scene
 
     try:
         plan = load_scene(str(row["scene_id"]))[0]

@@ -322,3 +322,48 @@ def test_clock_option_and_a_fixed_instruction(tmp_path):
     write_log(planar, "planar_json")
     with pytest.raises(InputError, match="without a header stamp; use --clock log"):
         McapSource(McapConfig((planar,), pose_fields=("x", "y", "theta"), clock="header")).tasks()
+
+
+# -- episode building without a file ---------------------------------------------------------------
+
+def test_episodes_are_built_from_a_track_without_a_file(tmp_path):
+    """build_episodes is a pure function of (pose track, image times, instructions, config): the
+    driven robot's samples in memory give the true actions, the image nearest each step and the
+    instruction rule; a gap in the images trims and splits an episode; and a log file written from
+    the same samples plans to the same rows."""
+    from navida_data.core.discretise import Track
+    from navida_data.sources.mcap.source import BuiltEpisode, ImageTimes, PoseTrack, build_episodes
+
+    d = drive()
+    t = np.array([p[0] for p in d.poses], dtype=np.int64)
+    hab = np.array([ros_to_habitat(x, y, 0.0, yaw) for _, x, y, yaw in d.poses], dtype=np.float64)
+    poses = PoseTrack(Track(t, hab[:, 0], hab[:, 2], hab[:, 3]), hab[:, 1], t)
+    images = ImageTimes("/cam", np.array([f[0] for f in d.frames], dtype=np.int64))
+    cfg = McapConfig((tmp_path / "never-read.mcap",))  # a config alone reads no file
+    said = [(int(t[0]) - 1, "Go to the kitchen."), (d.anchors_ns[1][0] - 1, "Now the hall.")]
+    kw = {"stem": "drv", "file": "drv.mcap", "clock": "header", "info": {"log": "drv.mcap"}}
+    built = build_episodes(poses, images, said, cfg, **kw)
+    assert all(isinstance(b, BuiltEpisode) for b in built.items) and built.episodes == len(TRUTH)
+    assert [b.row["actions"] for b in built.items] == list(TRUTH)
+    assert [b.row["timestamps_ns"] for b in built.items] == d.anchors_ns
+    frame_at = dict(d.frames)
+    index_of = {i: k for k, (_, i) in enumerate(d.frames)}
+    for b, anchors in zip(built.items, d.anchors_ns):
+        assert list(b.frames) == [index_of[frame_at[a]] for a in anchors]
+        assert json.loads(b.row["info"])["log"] == "drv.mcap"
+    assert [[i["text"] for i in b.row["instructions"]] for b in built.items] == [["Go to the kitchen."],
+                                                                                ["Now the hall."]]
+    assert [b.frames for b in build_episodes(poses, None, [], cfg, **kw).items] == [(), ()]  # no camera
+    # the first two images of the first episode missing: its first steps are trimmed, noted, counted
+    later = ImageTimes("/cam", images.t_ns[images.t_ns > d.anchors_ns[0][1]])
+    cut = build_episodes(poses, later, [], cfg, **kw)
+    assert cut.trimmed_steps > 0 and cut.notes and cut.notes[0].startswith("drv-000: ")
+    assert cut.items[0].row["actions"] == TRUTH[0][cut.trimmed_steps:]
+    # the same samples written to a log and planned: the same rows, the file's info aside
+    log = tmp_path / "drv.mcap"
+    write_log(log, "cdr_odom")
+    src = McapSource(McapConfig((log,)))
+    plan, planned = src.plan_log(log, "drv")
+    strip = [{k: v for k, v in b.row.items() if k not in ("info", "instructions")} for b in built.items]
+    assert [{k: v for k, v in e.row.items() if k not in ("info", "instructions")} for e in planned] == strip
+    assert plan.episodes == 2 and plan.clock == "header" and src.log_plans()[0].episodes == 2

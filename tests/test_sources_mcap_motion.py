@@ -72,7 +72,7 @@ def test_a_header_clock_that_jumps_falls_back_to_the_log_time(tmp_path, jump_s):
     log = tmp_path / "clock.mcap"
     write_motion_log(log, poses, header=lambda t: t + int(jump_s * 1e9) if t >= mid else t)
     src, res, rows, out = ingest(tmp_path, log)
-    plan = src.plans[0]
+    plan = src.log_plans()[0]
     assert plan.clock == "log"
     assert any(("step back" if jump_s < 0 else "jump forward") in n and "log clock used" in n for n in plan.notes)
     assert [letters(r["actions"]) for r in rows] == ["F" * 8 + "S"] and res.rejected == 0
@@ -170,7 +170,8 @@ def test_steps_without_an_image_are_trimmed_and_the_episode_split_at_a_gap(tmp_p
     assert res.rejected == 0 and len(rows) == 1
     info = json.loads(rows[0]["info"])
     assert info["steps_trimmed"] == {"start": 2, "end": 0}
-    assert src.plans[0].trimmed_steps == 2 and "2 steps without an image trimmed" in " ".join(src.plans[0].notes)
+    plan = src.log_plans()[0]
+    assert plan.trimmed_steps == 2 and "2 steps without an image trimmed" in " ".join(plan.notes)
     assert letters(rows[0]["actions"]) == "F" * 14 + "S"
     log2 = tmp_path / "gap.mcap"
     write_motion_log(log2, poses, drop_frames=(t0 + 3_000_000_000, t0 + 4_000_000_000))
@@ -178,7 +179,7 @@ def test_steps_without_an_image_are_trimmed_and_the_episode_split_at_a_gap(tmp_p
     # the steps at 3 and 3.5 s have no image: the episode is split there
     assert res.rejected == 0 and [letters(r["actions"]) for r in rows] == ["F" * 5 + "S", "F" * 8 + "S"]
     assert [json.loads(r["info"])["steps_trimmed"] for r in rows] == [{"start": 0, "end": 11}, {"start": 8, "end": 0}]
-    assert src.plans[0].trimmed_steps == 2
+    assert src.log_plans()[0].trimmed_steps == 2
     log3 = tmp_path / "blind.mcap"  # images only after the robot has arrived: nothing to save
     write_motion_log(log3, poses, drop_frames=(t0, poses[-1][0] - 500_000_000))
     _, res, rows, out = ingest(tmp_path, log3, name="d3")
@@ -247,12 +248,12 @@ def test_a_damaged_record_length_resynchronises_at_the_next_chunk(tmp_path):
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
     src, _, rows, out = ingest(tmp_path, bad)
-    (prob,) = src.plans[0].problems
+    (prob,) = src.log_plans()[0].problems
     assert prob.kind == "corrupt_record" and prob.offset == which
     assert f"byte {offs[len(offs) // 2 + 1]}" in prob.message  # the next chunk
-    assert src.plans[0].span_ns[1] == d.poses[-1][0]  # the rest of the file is read
+    assert src.log_plans()[0].span_ns[1] == d.poses[-1][0]  # the rest of the file is read
     per_chunk = len(d.poses) / len(offs)
-    assert src.plans[0].pose_samples >= len(d.poses) - 2 * per_chunk
+    assert src.log_plans()[0].pose_samples >= len(d.poses) - 2 * per_chunk
 
 
 # -- 7. JSON odometry ---------------------------------------------------------------------------
@@ -262,7 +263,7 @@ def test_json_planar_odometry_is_found_without_pose_fields(tmp_path):
     log = tmp_path / "json.mcap"
     write_motion_log(log, poses, odom="json")
     src, _, rows, _ = ingest(tmp_path, log)
-    assert (src.plans[0].pose_topic, src.plans[0].pose_kind) == ("/robot/odom2d", "planar_json")
+    assert (src.log_plans()[0].pose_topic, src.log_plans()[0].pose_kind) == ("/robot/odom2d", "planar_json")
     assert [letters(r["actions"]) for r in rows] == ["F" * 8 + "S"]
 
 

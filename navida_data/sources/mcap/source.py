@@ -164,9 +164,13 @@ class McapEpisode:
         return None
 
 
+Key = tuple[int, int]
+"""A channel of a log: (file index, channel id)."""
+
+
 @dataclass
 class _Topic:
-    key: tuple[int, int]
+    key: Key
     topic: str
     kind: str
     t_header: list[int | None] = field(default_factory=list)
@@ -178,15 +182,36 @@ class _Topic:
 
 
 @dataclass
-class _Frames:
-    """The image topic of a log: frame times (sorted, on the log's clock) and where each frame is."""
+class LogScan:
+    """What the one linear pass over a log found (:meth:`McapSource._scan`): the pose, image and
+    instruction topics with their samples, the messages per channel, the channels that cannot be
+    decoded (why), the instruction messages (log time, text) and the JSON topics that looked like
+    planar poses but are not (their fields)."""
+
+    scan: Scan
+    topics: dict[Key, _Topic]
+    counts: dict[Key, int]
+    unsupported: dict[Key, str]
+    instructions: list[tuple[int, str]]
+    json_candidates: dict[str, list[str]]
+
+
+@dataclass(frozen=True)
+class PoseTrack:
+    """A log's pose track on its clock, in time order: x, z, yaw in the Habitat convention, each
+    sample's height (Habitat y) and its log time (the instruction rule reads log times)."""
+
+    track: Track
+    heights: np.ndarray
+    t_log: np.ndarray
+
+
+@dataclass(frozen=True)
+class ImageTimes:
+    """An image topic's frame times, sorted, on the log's clock."""
 
     topic: str
     t_ns: np.ndarray
-    locs: list[Loc]
-    kind: str
-    channel: Channel
-    schema: Schema | None
 
     @property
     def half_period_ns(self) -> float:
@@ -206,6 +231,40 @@ class _Frames:
             why = (f"{len(missing)} steps have no image on {self.topic} within half a frame period "
                    f"({self.half_period_ns / 1e6:.1f} ms), the first step {k} at t = {int(step_t[k])} ns")
         return [(a, b) for a, b in frame_runs(idx) if b > a], why
+
+
+@dataclass(frozen=True)
+class _Frames(ImageTimes):
+    """The image topic of a log: its frame times and where each frame is (read back by the worker)."""
+
+    locs: list[Loc]
+    kind: str
+    channel: Channel
+    schema: Schema | None
+
+
+@dataclass(frozen=True)
+class BuiltEpisode:
+    """One episode built from a pose track: its row (without frames) and, for each of its steps,
+    the index of its image in the :class:`ImageTimes` (none without images)."""
+
+    episode_id: str
+    row: TrajectoryRow
+    frames: tuple[int, ...]
+
+
+@dataclass
+class BuiltLog:
+    """The episodes of a log's pose track, in order, each rejected stretch an :class:`InputError`
+    in its place; the steps trimmed for want of an image and a note for each episode that lost some."""
+
+    items: list[BuiltEpisode | InputError] = field(default_factory=list)
+    trimmed_steps: int = 0
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def episodes(self) -> int:
+        return sum(isinstance(b, BuiltEpisode) for b in self.items)
 
 
 @dataclass
@@ -241,7 +300,6 @@ class McapSource(PlannedSource):
             log_files(p)
         self.cfg = cfg
         self.plans: list[LogPlan] = []
-        self._json_candidates: dict[str, list[str]] = {}
 
     def config(self) -> dict[str, Any]:
         c = self.cfg
@@ -266,27 +324,31 @@ class McapSource(PlannedSource):
         return self.plans
 
     def _plan(self) -> Iterator[tuple[str, str, Any, Any] | InputError]:
-        self.plans = []
+        plans: list[LogPlan] = []
         stems: dict[str, int] = {}
         for log in self.cfg.logs:
             stem = log.name.removesuffix(".mcap") if log.is_file() else log.name
             k = stems.get(stem, 0)
             stems[stem] = k + 1
-            yield from self._plan_log(log, stem if k == 0 else f"{stem}.{k}")
+            plan, items = self.plan_log(log, stem if k == 0 else f"{stem}.{k}")
+            plans.append(plan)
+            for it in items:
+                yield it if isinstance(it, InputError) else (it.episode_id, it.episode_id, None, it)
+        self.plans = plans
 
     # -- one log -------------------------------------------------------------------------------
-    def _scan(self, files: list[Path]) -> tuple[Scan, dict[tuple[int, int], _Topic], dict[tuple[int, int], int],
-                                                dict[tuple[int, int], str], list[tuple[int, str]]]:
+    def _scan(self, files: list[Path]) -> LogScan:
         """One linear pass: pose samples of every pose candidate, time and location of every image."""
         scan = Scan(files)
-        topics: dict[tuple[int, int], _Topic | None] = {}
-        decoders: dict[tuple[int, int], Decoder | None] = {}
-        counts: dict[tuple[int, int], int] = {}
+        topics: dict[Key, _Topic | None] = {}
+        decoders: dict[Key, Decoder | None] = {}
+        counts: dict[Key, int] = {}
         chain = TFChain()
         instructions: list[tuple[int, str]] = []
-        unsupported: dict[tuple[int, int], str] = {}
+        unsupported: dict[Key, str] = {}
+        candidates: dict[str, list[str]] = {}
 
-        def decoder(key: tuple[int, int]) -> Decoder | None:
+        def decoder(key: Key) -> Decoder | None:
             if decoders.get(key) is None and key not in unsupported:
                 ch = scan.channels[key]
                 try:
@@ -337,7 +399,7 @@ class McapSource(PlannedSource):
             dec = decoder(key)
             if dec is None:
                 continue
-            samples = self._pose_samples(t, dec, data, chain)
+            samples = self._pose_samples(t, dec, data, chain, candidates)
             if samples is None:
                 topics[key] = None
                 continue
@@ -348,11 +410,12 @@ class McapSource(PlannedSource):
                 t.t_log.append(log_time)
                 t.poses.append(pose)
         found = {k: v for k, v in topics.items() if v is not None}
-        return scan, found, counts, unsupported, instructions
+        return LogScan(scan, found, counts, unsupported, instructions, candidates)
 
-    def _pose_samples(self, t: _Topic, dec: Decoder, data: Any, chain: TFChain) -> list[Any] | None:
+    def _pose_samples(self, t: _Topic, dec: Decoder, data: Any, chain: TFChain,
+                      candidates: dict[str, list[str]]) -> list[Any] | None:
         """The pose samples of one message (none when it cannot be read: counted in ``t.errors``), or
-        None when a JSON topic turns out to hold no planar pose."""
+        None when a JSON topic turns out to hold no planar pose (its fields go to ``candidates``)."""
         cfg = self.cfg
         try:
             msg = dec(data)
@@ -362,7 +425,7 @@ class McapSource(PlannedSource):
                 t.fields = next((f for f in ([cfg.pose_fields] if cfg.pose_fields else PLANAR_FIELDS)
                                  if has_planar_fields(msg, f)), None)
                 if t.fields is None:
-                    self._json_candidates[t.topic] = sorted(msg) if isinstance(msg, dict) else []
+                    candidates[t.topic] = sorted(msg) if isinstance(msg, dict) else []
                     return None
                 t.kind = "planar_json"
                 return [s for s in [pose_sample(t.kind, msg, t.fields)] if s is not None]
@@ -372,7 +435,7 @@ class McapSource(PlannedSource):
             t.errors += 1
             return []
 
-    def _classify(self, scan: Scan, key: tuple[int, int]) -> _Topic | None:
+    def _classify(self, scan: Scan, key: Key) -> _Topic | None:
         cfg = self.cfg
         ch = scan.channels.get(key)
         if ch is None:
@@ -396,15 +459,15 @@ class McapSource(PlannedSource):
             return _Topic(key, ch.topic, "instruction")
         return None
 
-    def _pick_topics(self, file: str, scan: Scan, topics: dict[tuple[int, int], _Topic],
-                     unsupported: dict[tuple[int, int], str], listing: str) -> tuple[_Topic, _Topic | None, list[str]]:
-        cfg = self.cfg
+    def _pick_topics(self, file: str, found: LogScan) -> tuple[_Topic, _Topic | None, list[str]]:
+        cfg, scan, topics = self.cfg, found.scan, found.topics
+        listing = describe_topics(scan, found.counts)
         poses = [t for t in topics.values() if t.kind in POSE_PREFERENCE and t.poses]
         if not poses:
-            why = [f"{scan.channels[k].topic}: {v}" for k, v in unsupported.items()]
+            why = [f"{scan.channels[k].topic}: {v}" for k, v in found.unsupported.items()]
             want = " / ".join(",".join(p) for p in ([cfg.pose_fields] if cfg.pose_fields else PLANAR_FIELDS))
             why += [f"JSON topic {t} has fields {', '.join(f) or 'none'}, not {want}: give --pose-fields X,Y,YAW"
-                    for t, f in self._json_candidates.items()]
+                    for t, f in found.json_candidates.items()]
             wanted = f"pose topic {cfg.pose_topic!r}" if cfg.pose_topic else "pose topic (" + ", ".join(
                 POSE_SCHEMAS) + ", or a JSON topic with fields " + (
                 ",".join(cfg.pose_fields) if cfg.pose_fields else " or ".join(",".join(p) for p in PLANAR_FIELDS)) + ")"
@@ -448,130 +511,45 @@ class McapSource(PlannedSource):
             return "log", [f"{why}: log clock used"]
         return ("log" if missing else "header"), []
 
-    def _plan_log(self, log: Path, stem: str) -> Iterator[tuple[str, str, Any, Any] | InputError]:
+    def plan_log(self, log: Path, stem: str) -> tuple[LogPlan, list[McapEpisode | InputError]]:
+        """Plan one log: scan it once, choose its topics and clock, build its episodes; returns what
+        planning found in it and its episodes (each rejected stretch an :class:`InputError`)."""
         cfg = self.cfg
         file = str(log)
         files = log_files(log)
-        self._json_candidates = {}
-        scan, topics, counts, unsupported, instructions = self._scan(files)
-        pose, image, notes = self._pick_topics(file, scan, topics, unsupported, describe_topics(scan, counts))
+        found = self._scan(files)
+        pose, image, notes = self._pick_topics(file, found)
         clock, clock_notes = self._pick_clock(file, pose, image)
+        scan = found.scan
         plan = LogPlan(file, pose.topic, pose.kind, image.topic if image else None, clock,
-                       sum(counts.values()), list(scan.problems), notes=notes + clock_notes)
-        self.plans.append(plan)
-
-        def times(t: _Topic) -> np.ndarray:
-            return np.array(t.t_header if clock == "header" else t.t_log, dtype=np.int64)
-
-        pt = times(pose)
-        order = np.argsort(pt, kind="stable")
-        hab = np.array([ros_to_habitat(*p) for p in pose.poses], dtype=np.float64)[order]
-        pt = pt[order]
-        plog = np.array(pose.t_log, dtype=np.int64)[order]
-        track = Track(pt, hab[:, 0], hab[:, 2], hab[:, 3])
-        plan.pose_samples, plan.span_ns = len(track), (int(pt[0]), int(pt[-1]))
+                       sum(found.counts.values()), list(scan.problems), notes=notes + clock_notes)
+        poses = pose_track(pose, clock)
+        plan.pose_samples, plan.span_ns = len(poses.track), (int(poses.track.t_ns[0]), int(poses.track.t_ns[-1]))
         frames = None
         if image is not None:
-            it = times(image)
+            it = _times(image, clock)
             iorder = np.argsort(it, kind="stable")
             ch = scan.channels[image.key]
             frames = _Frames(image.topic, it[iorder], [image.locs[i] for i in iorder], image.kind, ch,
                              scan.schema_of(image.key[0], ch))
-        instructions.sort(key=lambda x: x[0])
-        common = {"log": file, "clock": clock, "pose_topic": pose.topic, "image_topic": plan.image_topic,
-                  "gap_s": gap_threshold_s(track.t_ns, cfg.max_gap_s), "log_notes": plan.notes,
-                  "log_problems": [p.message for p in plan.problems], "damage": [p.record() for p in plan.problems]}
-        yield from self._episodes(plan, stem, files, track, hab[:, 1], plog, frames, instructions, common)
-
-    def _episodes(self, plan: LogPlan, stem: str, files: list[Path], track: Track, heights: np.ndarray,
-                  plog: np.ndarray, frames: _Frames | None, instructions: list[tuple[int, str]],
-                  common: dict[str, Any]) -> Iterator[tuple[str, str, Any, Any] | InputError]:
-        cfg, file = self.cfg, plan.log
-        for a, b in non_finite_runs(track):
-            bad = [n for n, v in (("x", track.x), ("z", track.z), ("yaw", track.yaw)) if not np.isfinite(v[a:b]).all()]
-            yield InputError(file, f"poses {a}..{b - 1} (t = {int(track.t_ns[a])}..{int(track.t_ns[b - 1])} ns, "
-                             f"{plan.clock} clock) have a NaN or infinite {'/'.join(bad)}: that span is dropped",
-                             f"{stem}-nonfinite-{a}", kind="non_finite_pose")
-        plans = {(p.segment.start, p.segment.end): p for p in discretise(track, cfg.units, cfg.max_gap_s, BACKWARD_M)}
-        n = 0
-        for seg in split_track(track, cfg.max_gap_s, BACKWARD_M):
-            eid = f"{stem}-{n:03d}"
-            ep = plans.get((seg.start, seg.end))
-            if ep is None:
-                dur = (track.t_ns[seg.end - 1] - track.t_ns[seg.start]) / 1e9
-                yield InputError(file, f"poses {seg.start}..{seg.end - 1} ({dur:.2f} s) show no motion of half a step "
-                                 f"or half a turn: no actions", f"{stem}-still-{seg.start}", kind="no_motion")
-                continue
-            n += 1
-            rep = ep.replay
-            if not rep.converged:
-                yield InputError(file, f"the replay did not reach the end of the track in {len(rep.actions)} actions",
-                                 eid, kind="no_convergence")
-                continue
-            if rep.max_deviation_m > cfg.max_deviation_m:
-                yield InputError(file, f"the discretised agent strays up to {rep.max_deviation_m:.3f} m from the "
-                                 f"recorded track (limit --max-deviation-m {cfg.max_deviation_m})", eid,
-                                 kind="deviation")
-                continue
-            steps = build_steps(track, heights, rep)
-            pieces, why = [(0, len(rep.actions) - 1)], ""
-            if frames is not None:
-                pieces, why = frames.pieces(steps.t_ns)
-                if not pieces:
-                    yield InputError(file, f"{why} ({plan.clock} clock): no step of the episode has an image",
-                                     eid, kind="missing_frames")
-                    continue
-            text = self._instruction(plog, seg, instructions)
-            for p, (a, b) in enumerate(pieces):
-                pid = eid if len(pieces) == 1 else f"{eid}.{p}"
-                row, locs = self._row(plan, pid, stem, steps, rep, a, b, frames, text, common, seg, ep)
-                plan.episodes += 1
-                trimmed = len(rep.actions) - sum(bb - aa + 1 for aa, bb in pieces)
-                if p == 0 and trimmed:
-                    plan.trimmed_steps += trimmed
-                    plan.notes.append(f"{eid}: {trimmed} steps without an image trimmed ({why}); kept as "
-                                      f"{len(pieces)} episode{'s' if len(pieces) > 1 else ''}")
-                yield pid, pid, None, McapEpisode(file, pid, row, tuple(str(f) for f in files), locs,
-                                                  frames.kind if frames else None, frames.channel if frames else None,
-                                                  frames.schema if frames else None)
-
-    def _instruction(self, plog: np.ndarray, seg: Any, instructions: list[tuple[int, str]]) -> str | None:
-        cfg = self.cfg
-        text = cfg.instruction.strip() if cfg.instruction else None
-        if cfg.instruction_topic is not None or (text is None and instructions):
-            t0 = plog[seg.start]
-            before = [x for x in instructions if x[0] <= t0]
-            during = [x for x in instructions if t0 < x[0] <= plog[seg.end - 1]]
-            pick = before[-1] if before else (during[0] if during else None)
-            text = pick[1] if pick else None
-        return text
-
-    def _row(self, plan: LogPlan, eid: str, stem: str, steps: Steps, rep: Any, a: int, b: int,
-             frames: _Frames | None, text: str | None, common: dict[str, Any], seg: Any, ep: Any
-             ) -> tuple[TrajectoryRow, tuple[Loc, ...]]:
-        """The row of steps ``a..b`` of an episode (ending with STOP at step ``b``)."""
-        cfg, units = self.cfg, self.cfg.units
-        ks = list(range(a, b + 1)) + [b]
-        actions = [*rep.actions[a:b], int(Action.STOP)]
-        locs: tuple[Loc, ...] = ()
-        frame_t: list[int] = []
-        if frames is not None:
-            idx = frames.nearest(steps.t_ns[ks])
-            locs = tuple(frames.locs[i] for i in idx)
-            frame_t = [int(frames.t_ns[i]) for i in idx]
-        info = {**common, "segment_ns": [int(steps.track.t_ns[seg.start]), int(steps.track.t_ns[seg.end - 1])],
-                "ended_by": seg.ended_by, "path_length_m": round(ep.path_length_m, 6),
-                "max_deviation_m": round(rep.max_deviation_m, 6), "frame_timestamps_ns": frame_t or None,
-                "agent_poses": [[round(x, 6) for x in rep.agent[k]] for k in ks],
-                "steps_trimmed": {"start": a, "end": len(rep.actions) - 1 - b} if (a or b < len(rep.actions) - 1)
-                else None}
-        row = trajectory_row(
-            episode_id=eid, source=self.name, split=cfg.split, scene_id=stem, trajectory_id=eid,
-            source_episode_ids=[eid], instructions=[instruction(text, eid)] if text else [], actions=actions,
-            poses=[{"x": steps.x[k], "y": steps.y[k], "z": steps.z[k], "yaw": steps.yaw[k]} for k in ks],
-            timestamps_ns=[int(steps.t_ns[k]) for k in ks], num_frames=len(locs),
-            forward_m=units.forward_m, turn_deg=units.turn_deg, info=info)
-        return row, locs
+        info = {"log": file, "clock": clock, "pose_topic": pose.topic, "image_topic": plan.image_topic,
+                "gap_s": gap_threshold_s(poses.track.t_ns, cfg.max_gap_s), "log_notes": plan.notes,
+                "log_problems": [p.message for p in plan.problems], "damage": [p.record() for p in plan.problems]}
+        built = build_episodes(poses, frames, sorted(found.instructions, key=lambda x: x[0]), cfg,
+                               stem=stem, file=file, clock=clock, info=info)
+        plan.episodes, plan.trimmed_steps = built.episodes, built.trimmed_steps
+        plan.notes.extend(built.notes)  # the rows' info["log_notes"] is this list: it ends with them
+        names = tuple(str(f) for f in files)
+        out: list[McapEpisode | InputError] = []
+        for b in built.items:
+            if isinstance(b, InputError):
+                out.append(b)
+            elif frames is None:
+                out.append(McapEpisode(file, b.episode_id, b.row, names, (), None, None, None))
+            else:
+                out.append(McapEpisode(file, b.episode_id, b.row, names, tuple(frames.locs[i] for i in b.frames),
+                                       frames.kind, frames.channel, frames.schema))
+        return plan, out
 
     # -- worker ----------------------------------------------------------------------------------
     def load_group(self, task: Group) -> Loaded:
@@ -601,3 +579,115 @@ class McapSource(PlannedSource):
             err = e if isinstance(e, InputError) else InputError(ep.file, str(e), ep.episode_id, kind="bad_image")
             return Loaded(None, [err], 1)
         return Loaded(Episode(ep.row.copy(), frames, origin=ep.file), [], 1)
+
+
+def _times(t: _Topic, clock: str) -> np.ndarray:
+    return np.array(t.t_header if clock == "header" else t.t_log, dtype=np.int64)
+
+
+def pose_track(t: _Topic, clock: str) -> PoseTrack:
+    """A pose topic's samples as a track on ``clock``, in time order (stable for equal times)."""
+    pt = _times(t, clock)
+    order = np.argsort(pt, kind="stable")
+    hab = np.array([ros_to_habitat(*p) for p in t.poses], dtype=np.float64)[order]
+    track = Track(pt[order], hab[:, 0], hab[:, 2], hab[:, 3])
+    return PoseTrack(track, hab[:, 1], np.array(t.t_log, dtype=np.int64)[order])
+
+
+def build_episodes(poses: PoseTrack, images: ImageTimes | None, instructions: list[tuple[int, str]],
+                   cfg: McapConfig, *, stem: str, file: str, clock: str, info: dict[str, Any]) -> BuiltLog:
+    """The episodes of one pose track, a pure function (no file is read): spans of poses with a NaN
+    or infinite field are rejected, the track is split and discretised, each episode's steps are
+    matched to the nearest image (steps without one trim the episode at its ends and split it
+    inside), its instruction chosen (:func:`episode_instruction`). A stretch without motion, a
+    replay that strays or does not converge, or an episode none of whose steps has an image is an
+    :class:`InputError` in its place. ``instructions`` are (log time, text) in time order; ``info``
+    goes into every row's ``info``; ``stem`` names the episodes, ``file`` and ``clock`` the errors."""
+    track = poses.track
+    out = BuiltLog()
+    for a, b in non_finite_runs(track):
+        bad = [n for n, v in (("x", track.x), ("z", track.z), ("yaw", track.yaw)) if not np.isfinite(v[a:b]).all()]
+        out.items.append(InputError(file, f"poses {a}..{b - 1} (t = {int(track.t_ns[a])}..{int(track.t_ns[b - 1])} "
+                                    f"ns, {clock} clock) have a NaN or infinite {'/'.join(bad)}: that span is dropped",
+                                    f"{stem}-nonfinite-{a}", kind="non_finite_pose"))
+    plans = {(p.segment.start, p.segment.end): p for p in discretise(track, cfg.units, cfg.max_gap_s, BACKWARD_M)}
+    n = 0
+    for seg in split_track(track, cfg.max_gap_s, BACKWARD_M):
+        eid = f"{stem}-{n:03d}"
+        ep = plans.get((seg.start, seg.end))
+        if ep is None:
+            dur = (track.t_ns[seg.end - 1] - track.t_ns[seg.start]) / 1e9
+            out.items.append(InputError(file, f"poses {seg.start}..{seg.end - 1} ({dur:.2f} s) show no motion of half "
+                                        f"a step or half a turn: no actions", f"{stem}-still-{seg.start}",
+                                        kind="no_motion"))
+            continue
+        n += 1
+        rep = ep.replay
+        if not rep.converged:
+            out.items.append(InputError(file, f"the replay did not reach the end of the track in {len(rep.actions)} "
+                                        f"actions", eid, kind="no_convergence"))
+            continue
+        if rep.max_deviation_m > cfg.max_deviation_m:
+            out.items.append(InputError(file, f"the discretised agent strays up to {rep.max_deviation_m:.3f} m from "
+                                        f"the recorded track (limit --max-deviation-m {cfg.max_deviation_m})", eid,
+                                        kind="deviation"))
+            continue
+        steps = build_steps(track, poses.heights, rep)
+        pieces, why = [(0, len(rep.actions) - 1)], ""
+        if images is not None:
+            pieces, why = images.pieces(steps.t_ns)
+            if not pieces:
+                out.items.append(InputError(file, f"{why} ({clock} clock): no step of the episode has an image",
+                                            eid, kind="missing_frames"))
+                continue
+        text = episode_instruction(cfg, instructions, int(poses.t_log[seg.start]), int(poses.t_log[seg.end - 1]))
+        for p, (a, b) in enumerate(pieces):
+            pid = eid if len(pieces) == 1 else f"{eid}.{p}"
+            out.items.append(_episode(cfg, pid, stem, steps, ep, (a, b), images, text, info, seg))
+        trimmed = len(rep.actions) - sum(bb - aa + 1 for aa, bb in pieces)
+        if trimmed:
+            out.trimmed_steps += trimmed
+            out.notes.append(f"{eid}: {trimmed} steps without an image trimmed ({why}); kept as "
+                             f"{len(pieces)} episode{'s' if len(pieces) > 1 else ''}")
+    return out
+
+
+def episode_instruction(cfg: McapConfig, instructions: list[tuple[int, str]], t0: int, t1: int) -> str | None:
+    """An episode's instruction: ``--instruction``; with an instruction topic (or, without
+    ``--instruction``, instruction messages found), the last message at or before the episode's
+    first pose (log time ``t0``), else the first one during it (up to ``t1``), else none."""
+    text = cfg.instruction.strip() if cfg.instruction else None
+    if cfg.instruction_topic is not None or (text is None and instructions):
+        before = [x for x in instructions if x[0] <= t0]
+        during = [x for x in instructions if t0 < x[0] <= t1]
+        pick = before[-1] if before else (during[0] if during else None)
+        text = pick[1] if pick else None
+    return text
+
+
+def _episode(cfg: McapConfig, eid: str, stem: str, steps: Steps, ep: Any, span: tuple[int, int],
+             images: ImageTimes | None, text: str | None, common: dict[str, Any], seg: Any) -> BuiltEpisode:
+    """The episode of steps ``a..b`` (``span``) of a discretised stretch, ending with STOP at step ``b``."""
+    a, b = span
+    rep, units = ep.replay, cfg.units
+    ks = list(range(a, b + 1)) + [b]
+    actions = [*rep.actions[a:b], int(Action.STOP)]
+    idx: tuple[int, ...] = ()
+    frame_t: list[int] = []
+    if images is not None:
+        found = images.nearest(steps.t_ns[ks])
+        idx = tuple(int(i) for i in found)
+        frame_t = [int(images.t_ns[i]) for i in found]
+    info = {**common, "segment_ns": [int(steps.track.t_ns[seg.start]), int(steps.track.t_ns[seg.end - 1])],
+            "ended_by": seg.ended_by, "path_length_m": round(ep.path_length_m, 6),
+            "max_deviation_m": round(rep.max_deviation_m, 6), "frame_timestamps_ns": frame_t or None,
+            "agent_poses": [[round(x, 6) for x in rep.agent[k]] for k in ks],
+            "steps_trimmed": {"start": a, "end": len(rep.actions) - 1 - b} if (a or b < len(rep.actions) - 1)
+            else None}
+    row = trajectory_row(
+        episode_id=eid, source=McapSource.name, split=cfg.split, scene_id=stem, trajectory_id=eid,
+        source_episode_ids=[eid], instructions=[instruction(text, eid)] if text else [], actions=actions,
+        poses=[{"x": steps.x[k], "y": steps.y[k], "z": steps.z[k], "yaw": steps.yaw[k]} for k in ks],
+        timestamps_ns=[int(steps.t_ns[k]) for k in ks], num_frames=len(idx),
+        forward_m=units.forward_m, turn_deg=units.turn_deg, info=info)
+    return BuiltEpisode(eid, row, idx)

@@ -1,6 +1,10 @@
-"""Closed-loop evaluation speed (issue 16): the reference model driving the agent in the synthetic world,
+"""Closed-loop evaluation speed (issue 16): the reference model in the agent loop of the synthetic world,
 episodes/s and steps/s, against the environment alone (the same episodes replayed by the oracle: rendering,
-encoding and the distance field, no model), measured in the same run."""
+encoding and the distance field, no model), measured in the same run.
+
+The model is asked at every call the oracle is asked (it decodes each view and writes a chunk), but the
+oracle's chunk is executed: the two runs take exactly the same steps, so the ratio is the model's cost in
+the loop at real episode lengths (an untrained model would stop at once and time nothing)."""
 
 from __future__ import annotations
 
@@ -21,6 +25,25 @@ def _dataset(ctx: Context):
     return build_synthetic(ctx.tmp / "nav-bench", episodes=8 if ctx.quick else 20, episodes_per_scene=4, val_every=2)
 
 
+class ShadowPolicy:
+    """Runs ``model`` on every view and at every call (its cost), executes ``follow``'s chunk (its path)."""
+
+    def __init__(self, model, follow) -> None:
+        self.model, self.follow = model, follow
+
+    def reset(self, episode) -> None:
+        self.model.reset(episode)
+        self.follow.reset(episode)
+
+    def observe(self, view: bytes) -> None:
+        self.model.observe(view)
+        self.follow.observe(view)
+
+    def act(self, step: int) -> str:
+        self.model.act(step)
+        return self.follow.act(step)
+
+
 def _speed(episodes, policy, max_steps: int) -> tuple[float, float]:
     rng = random.Random(RELEASE_EVAL_SEED)
     t = time.perf_counter()
@@ -36,12 +59,13 @@ def bench_closed_loop(ctx: Context) -> list[Result]:
     episodes = list(iter_episodes(root, "val_unseen"))
     _speed(episodes[:1], OraclePolicy(), 60)          # warm: scenes, distance fields
     o_eps, o_steps = _speed(episodes, OraclePolicy(), 500)
-    m_eps, m_steps = _speed(episodes, ModelPolicy(ck), 60)
+    m_eps, m_steps = _speed(episodes, ShadowPolicy(ModelPolicy(ck), OraclePolicy()), 500)
+    steps = o_steps / o_eps
     return [
         Result("closed loop: model steps/s", m_steps, "steps/s", "env alone (oracle replay)", o_steps,
-               m_steps / o_steps, note=f"{len(episodes)} val_unseen episodes, model capped at 60 steps"),
-        Result("closed loop: model episodes/s (60 steps)", m_eps, "episodes/s", "oracle episodes/s", o_eps,
-               m_eps / o_eps),
+               m_steps / o_steps, note=f"{len(episodes)} val_unseen episodes, {steps:.0f} steps each on average; "
+               "the model asked at every call of the oracle's path, one thread"),
+        Result("closed loop: model episodes/s", m_eps, "episodes/s", "env alone episodes/s", o_eps, m_eps / o_eps),
     ]
 
 

@@ -70,14 +70,18 @@ def runs(seeds: int, scarce: int) -> list[Run]:
     return out
 
 
-def sh(args: list[str], log: Path) -> None:
+def sh(args: list[str], log: Path) -> float:
+    """Run a command (logged to ``log``) under ``nice -n 10``; returns its CPU seconds (user + system)."""
     with open(log, "a") as f:
         f.write("$ " + " ".join(args) + "\n")
         f.flush()
-        p = subprocess.run(["nice", "-n", "10", *args], stdout=f, stderr=subprocess.STDOUT, cwd=ROOT,
-                           env={**os.environ, "NAVIDA_NO_PROGRESS": "1", "OMP_NUM_THREADS": "1"})
+        p = subprocess.Popen(["nice", "-n", "10", *args], stdout=f, stderr=subprocess.STDOUT, cwd=ROOT,
+                             env={**os.environ, "NAVIDA_NO_PROGRESS": "1", "OMP_NUM_THREADS": "1"})
+        _, status, usage = os.wait4(p.pid, 0)
+        p.returncode = os.waitstatus_to_exitcode(status)
     if p.returncode:
         raise RuntimeError(f"{' '.join(args)} failed (exit {p.returncode}); see {log}")
+    return usage.ru_utime + usage.ru_stime
 
 
 def train_args(r: Run, a: argparse.Namespace, ck: Path) -> list[str]:
@@ -104,20 +108,23 @@ def do_run(r: Run, a: argparse.Namespace) -> str:
         return f"{r.name}: done before"
     t0 = time.monotonic()
     try:
-        sh(train_args(r, a, ck), log)
+        cpu = {"train": sh(train_args(r, a, ck), log)}
         t1 = time.monotonic()
-        sh([*CLI, "eval-nav", str(ck), str(a.dataset), "--release-early-stop", "--max-episodes",
-            str(a.eval_episodes), "--max-steps", str(a.max_steps), "--predictions", str(a.out / f"{r.name}.nav.jsonl")],
-           log)
+        cpu["eval_nav"] = sh([*CLI, "eval-nav", str(ck), str(a.dataset), "--release-early-stop", "--max-episodes",
+                              str(a.eval_episodes), "--max-steps", str(a.max_steps), "--predictions",
+                              str(a.out / f"{r.name}.nav.jsonl")], log)
         t2 = time.monotonic()
         # eval-ids last: its metrics file marks the run done
-        sh([*CLI, "eval-ids", str(ck), str(a.dataset), "--predictions", str(a.out / f"{r.name}.ids.jsonl")], log)
+        cpu["eval_ids"] = sh([*CLI, "eval-ids", str(ck), str(a.dataset), "--predictions",
+                              str(a.out / f"{r.name}.ids.jsonl")], log)
         t3 = time.monotonic()
     except RuntimeError as e:             # the other runs go on; main reports it and exits non-zero
         return f"{r.name}: FAILED: {e}"
-    times = {"train": t1 - t0, "eval_nav": t2 - t1, "eval_ids": t3 - t2, "load": os.getloadavg()[0]}
+    times = {"train": t1 - t0, "eval_nav": t2 - t1, "eval_ids": t3 - t2, "load": os.getloadavg()[0],
+             "cpu": cpu}
     (a.out / f"{r.name}.time.json").write_text(json.dumps(times) + "\n")
-    return f"{r.name}: {t3 - t0:.0f} s (train {t1 - t0:.0f}, eval-nav {t2 - t1:.0f}, eval-ids {t3 - t2:.0f})"
+    return (f"{r.name}: {t3 - t0:.0f} s (train {t1 - t0:.0f}, eval-nav {t2 - t1:.0f}, eval-ids {t3 - t2:.0f}); "
+            f"{sum(cpu.values()):.0f} CPU s")
 
 
 def load(out: Path, r: Run) -> dict[str, Any]:
@@ -238,6 +245,26 @@ def dataset_counts(dataset: Path) -> str:
     return f"{n:,} episodes ingested" if isinstance(n, int) else ""
 
 
+def run_note(times: Sequence[dict[str, Any]]) -> str:
+    """What the runs took: wall seconds (range; medians per part) and CPU seconds (in all; medians per part)."""
+    if not times:
+        return ""
+    parts = ("train", "eval_nav", "eval_ids")
+    walls = [sum(t[k] for k in parts) for t in times]
+    note = (f"; a run took {min(walls):.0f}-{max(walls):.0f} s wall (medians: training "
+            f"{np.median([t['train'] for t in times]):.0f} s, eval-nav {np.median([t['eval_nav'] for t in times]):.0f}"
+            f" s, eval-ids {np.median([t['eval_ids'] for t in times]):.0f} s)")
+    cpu = [t["cpu"] for t in times if "cpu" in t]
+    if cpu:
+        total = sum(sum(c.values()) for c in cpu)
+        note += (f". CPU time, the figure that does not depend on the others' load: {total:,.0f} s for the "
+                 f"{len(cpu)} runs that recorded it ({total / len(cpu):.0f} s a run; medians: training "
+                 f"{np.median([c['train'] for c in cpu]):.0f} s, eval-nav {np.median([c['eval_nav'] for c in cpu]):.0f}"
+                 f" s, eval-ids {np.median([c['eval_ids'] for c in cpu]):.0f} s), so about "
+                 f"{total / len(cpu) * len(times) / 2 / 60:.0f} min of wall time on 2 free cores")
+    return note
+
+
 def _rel(p: Path) -> str:
     return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(p)
 
@@ -271,11 +298,6 @@ def write_doc(a: argparse.Namespace, todo: Sequence[Run], commit: str | None = N
     wall = sum(i["seconds"] for i in invocations)
     loads = [i["load"] for i in invocations] or [os.getloadavg()[0]]
     run_times = [json.loads(p.read_text()) for p in sorted(a.out.glob("*.time.json"))]
-    per_run = (f"; a run took {min(sum(t[k] for k in ('train', 'eval_nav', 'eval_ids')) for t in run_times):.0f}-"
-               f"{max(sum(t[k] for k in ('train', 'eval_nav', 'eval_ids')) for t in run_times):.0f} s wall "
-               f"(training {np.median([t['train'] for t in run_times]):.0f} s, eval-nav "
-               f"{np.median([t['eval_nav'] for t in run_times]):.0f} s, eval-ids "
-               f"{np.median([t['eval_ids'] for t in run_times]):.0f} s, medians)") if run_times else ""
     first = next(iter(res.values()))["nav"]
     status = "" if len(res) == len(todo) else PARTIAL.format(done=len(res), total=len(todo), missing=", ".join(
         r.name for r in todo if r not in res))
@@ -283,7 +305,7 @@ def write_doc(a: argparse.Namespace, todo: Sequence[Run], commit: str | None = N
         status=status, date=f"{dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC", commit=commit, manifest=manifest,
         dataset=a.dataset.name, pipeline=_rel(a.out / "quick.toml" if a.quick else a.pipeline),
         counts=dataset_counts(a.dataset) or "see its manifest",
-        wall=f"{wall:,.0f} s ({wall / 60:.1f} min) in {len(invocations)} invocation(s)", per_run=per_run,
+        wall=f"{wall:,.0f} s ({wall / 60:.1f} min) in {len(invocations)} invocation(s)", per_run=run_note(run_times),
         load=f"{min(loads):.1f}-{max(loads):.1f}", seeds=a.seeds, steps=a.steps, batch=a.batch,
         batch2=2 * a.batch, scarce=a.scarce, episodes=int(first["episodes"]), holdout=a.holdout,
         vln_seen=a.steps * a.batch, streams=a.streams, eval_every=a.eval_every, seeds_1=a.seeds - 1,

@@ -26,6 +26,14 @@ def _module():
 ab = _module()
 
 
+def test_sh_returns_the_commands_cpu_seconds(tmp_path):
+    spin = "import time\nt = time.process_time()\nwhile time.process_time() - t < 0.3: pass"
+    cpu = ab.sh([sys.executable, "-c", spin], tmp_path / "log")
+    assert 0.25 < cpu < 5
+    with pytest.raises(RuntimeError, match="exit 3"):
+        ab.sh([sys.executable, "-c", "raise SystemExit(3)"], tmp_path / "log")
+
+
 def test_bootstrap_interval():
     rng = np.random.default_rng(1)
     m, lo, hi = ab.bootstrap_mean(np.full((5, 40), 0.25), rng, 2000)
@@ -59,7 +67,8 @@ def _write_run(out: Path, r, sr: list[float], ids: list[float]) -> None:
     (out / f"{r.name}.ids.jsonl").write_text("".join(json.dumps(x) + "\n" for x in rows[::-1]))
     (out / f"{r.name}.ids.json").write_text(json.dumps({"ids_score": float(np.mean(ids)), "samples": len(ids)}))
     (out / f"{r.name}.time.json").write_text(json.dumps({"train": 100.0, "eval_nav": 50.0, "eval_ids": 10.0,
-                                                        "load": 1.0}))
+                                                        "load": 1.0, "cpu": {"train": 60.0, "eval_nav": 30.0,
+                                                                             "eval_ids": 6.0}}))
 
 
 @pytest.fixture
@@ -104,6 +113,7 @@ def test_doc_from_metrics(setting):
     manifest = __import__("hashlib").sha256((a.dataset / "manifest.json").read_bytes()).hexdigest()[:16]
     assert "commit abc1234" in text and f"manifest hash `{manifest}`" in text and "1,200 episodes" in text
     assert "5,400 s (90.0 min) in 2 invocation(s)" in text                      # wall summed over invocations
+    assert "a run took 160-160 s wall" in text and "2,880 s for the 30 runs" in text and "about 24 min" in text
     assert "Equal optimiser steps: every run takes 300" in text and "Equal VLN" in text
     assert "300 x 16 = 4800 VLN samples" in text
     assert "Partial" not in text

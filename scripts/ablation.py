@@ -274,12 +274,17 @@ def timing(out: Path) -> dict[str, Any]:
     return json.loads(p.read_text()) if p.exists() else {"invocations": []}
 
 
-def add_invocation(out: Path, seconds: float, finished: int) -> dict[str, Any]:
+def add_invocation(out: Path, seconds: float, finished: int, start: str | None = None) -> dict[str, Any]:
+    """Record an invocation's wall seconds in OUT/timing.json (the entry of the same ``start`` is updated:
+    an invocation records itself after every run, so a kill loses at most the time since the last)."""
     t = timing(out)
-    t["invocations"].append({"seconds": round(seconds, 1), "finished_runs": finished,
-                             "end": f"{dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC",
-                             "load": round(os.getloadavg()[0], 2)})
-    (out / "timing.json").write_text(json.dumps(t, indent=1) + "\n")
+    entry = {"start": start or f"{dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M:%S} UTC", "seconds": round(seconds, 1),
+             "finished_runs": finished, "end": f"{dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC",
+             "load": round(os.getloadavg()[0], 2)}
+    t["invocations"] = [i for i in t["invocations"] if start is None or i.get("start") != start] + [entry]
+    tmp = out / "timing.json.tmp"
+    tmp.write_text(json.dumps(t, indent=1) + "\n")
+    tmp.replace(out / "timing.json")
     return t
 
 
@@ -439,15 +444,20 @@ def main(argv: Sequence[str] | None = None) -> None:
     a.out.mkdir(parents=True, exist_ok=True)
     failed = 0
     if not a.doc_only:
-        t0 = time.monotonic()
+        t0, start = time.monotonic(), f"{dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M:%S} UTC"
+
+        def record() -> None:
+            add_invocation(a.out, time.monotonic() - t0, sum(done(a.out, r) for r in todo), start)
         try:
             setup(a)
+            record()
             with ThreadPoolExecutor(a.streams) as pool:
                 for line in pool.map(lambda r: do_run(r, a), todo):
                     print(line, flush=True)
                     failed += "FAILED" in line
+                    record()
         finally:
-            add_invocation(a.out, time.monotonic() - t0, sum(done(a.out, r) for r in todo))
+            record()
     write_doc(a, todo)
     n = sum(done(a.out, r) for r in todo)
     print(f"wrote {a.doc} ({n} of {len(todo)} runs finished)")

@@ -97,7 +97,8 @@ def setting(tmp_path):
         for ext in ("nav.json", "ids.json", "ids.jsonl", "time.json"):
             (out / f"{dst.name}.{ext}").write_text((out / f"{src.name}.{ext}").read_text())
     ab.add_invocation(out, 3600.0, len(todo))
-    ab.add_invocation(out, 1800.0, len(todo))
+    ab.add_invocation(out, 600.0, 3, start="later")
+    ab.add_invocation(out, 1800.0, len(todo), start="later")           # the same invocation, updated
     return a, todo
 
 

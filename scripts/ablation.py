@@ -238,6 +238,12 @@ def _git(*args: str) -> str:
     return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True).stdout.strip()
 
 
+def code_commit() -> str:
+    """This checkout's commit, marked when its code differs from it."""
+    dirty = _git("status", "--porcelain", "navida_data", "scripts")
+    return _git("rev-parse", "--short", "HEAD") + (" (with uncommitted changes)" if dirty else "")
+
+
 def dataset_counts(dataset: Path) -> str:
     """'N episodes ingested' from the dataset's manifest (empty when it does not say)."""
     m = json.loads((dataset / "manifest.json").read_text())
@@ -278,7 +284,8 @@ def add_invocation(out: Path, seconds: float, finished: int, start: str | None =
     """Record an invocation's wall seconds in OUT/timing.json (the entry of the same ``start`` is updated:
     an invocation records itself after every run, so a kill loses at most the time since the last)."""
     t = timing(out)
-    entry = {"start": start or f"{dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M:%S} UTC", "seconds": round(seconds, 1),
+    entry = {"start": start or f"{dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M:%S} UTC", "commit": code_commit(),
+             "seconds": round(seconds, 1),
              "finished_runs": finished, "end": f"{dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC",
              "load": round(os.getloadavg()[0], 2)}
     t["invocations"] = [i for i in t["invocations"] if start is None or i.get("start") != start] + [entry]
@@ -295,9 +302,9 @@ def write_doc(a: argparse.Namespace, todo: Sequence[Run], commit: str | None = N
     if not res:
         raise SystemExit(f"{a.out}: no finished run to write {a.doc} from")
     manifest = hashlib.sha256((a.dataset / "manifest.json").read_bytes()).hexdigest()[:16]
-    if commit is None:
-        dirty = _git("status", "--porcelain", "navida_data", "scripts")
-        commit = _git("rev-parse", "--short", "HEAD") + (" (with uncommitted changes)" if dirty else "")
+    if commit is None:               # the code the runs ran (each invocation records it), else this checkout's
+        made = sorted({i["commit"] for i in timing(a.out)["invocations"] if i.get("commit")})
+        commit = " and ".join(made) if made else code_commit()
     table, diffs = tables(todo, res, rng)
     invocations = timing(a.out)["invocations"]
     wall = sum(i["seconds"] for i in invocations)

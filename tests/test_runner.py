@@ -57,7 +57,7 @@ def test_adding_an_input_rebuilds_only_what_its_shards_feed_and_equals_a_build_f
     n_first = first.ingest.num_shards
     old = stamps(grown, DOWNSTREAM)
     res = build(pipeline(tmp_path, after), grown)
-    build(pipeline(tmp_path, after), scratch)
+    build(pipeline(tmp_path, after), scratch, engine=2)  # and on two workers: the same bytes
     assert files(grown) == files(scratch)  # shards, progress records, manifest, card, rejects
     # shard numbers are in input order: an appended input's shards come after the others'
     kept = n_first if after[:len(before)] == before else 2  # inserted: only a's shards keep their numbers

@@ -514,7 +514,7 @@ def bench_hpac(ctx: Context) -> list[Result]:
     used before (a numpy PCG64 generator per record, the walk, row dicts, ``to_table``)."""
     from navida_data.core.hpac import HPACConfig
     from navida_data.stages.chunk import chunk_rows, chunk_table
-    from navida_data.stages.ingest import DEFAULT_SHARD_EPISODES
+    from navida_data.storage.layout import DEFAULT_SHARD_EPISODES
     from navida_data.storage.schemas import to_table
 
     shard = _hpac_shard(_gt_actions(), DEFAULT_SHARD_EPISODES)

@@ -68,3 +68,18 @@ def test_every_stage_command_prints_its_summary_as_one_json_object(tmp_path):
     pipe.write_text('[ingest]\nsource = "synthetic"\nepisodes = 2\n[chunk]\n[ids]\n[vln]\n[engine]\nworkers = 1\n')
     b = _one_json(["build", pipe, "--out", tmp_path / "b", "--json"])
     assert list(b["stages"]) == ["ingest", "chunk", "ids", "vln"] and b["complete"] and b["seconds"] >= 0
+
+
+@pytest.mark.parametrize("command", [[], ["ingest"], ["export"]], ids=lambda c: " ".join(c) or "navida-data")
+def test_the_lazy_app_lists_what_the_whole_app_lists(command):
+    """``main`` runs the lazy app (commands listed from their source, built when they run): its help is the
+    whole app's, byte for byte, and a mistyped command gets the same suggestion."""
+    from navida_data.cli.main import lazy_app
+
+    lazy = runner.invoke(lazy_app(), [*command, "--help"], terminal_width=200)
+    assert lazy.exit_code == 0 and lazy.output == runner.invoke(app, [*command, "--help"], terminal_width=200).output
+    typo = runner.invoke(lazy_app(), [*command, "bulid-vln" if not command else "x"], terminal_width=200)
+    assert typo.exit_code == 2 and typo.output == runner.invoke(app, [*command, "bulid-vln" if not command else "x"],
+                                                                terminal_width=200).output
+    if not command:
+        assert "Did you mean 'build-vln'" in typo.output

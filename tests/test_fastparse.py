@@ -139,7 +139,7 @@ def test_declarations_with_checks_are_left_to_typer() -> None:
 def test_main_calls_a_work_command_without_typer_and_leaves_help_to_it(monkeypatch: pytest.MonkeyPatch,
                                                                        tmp_path: Path) -> None:
     seen: list[Any] = []
-    monkeypatch.setattr(main, "build_app", lambda only=None: lambda: seen.append(("typer", only)))
+    monkeypatch.setattr(main, "lazy_app", lambda: lambda: seen.append(("typer", sys.argv[1])))
     import navida_data.stages.chunk as chunk_stage
 
     monkeypatch.setattr(chunk_stage, "run_chunk", lambda *a, **k: seen.append(("run", a[0])) or {"counts": {}})

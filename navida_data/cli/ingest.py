@@ -7,6 +7,9 @@ the source by keyword through :mod:`navida_data.sources.registry`. The options e
 shares (``--out``, ``--workers``, ``--shard-episodes``, ``--strict``, ``--max-reject-fraction``,
 ``--overwrite``) are declared once in :data:`COMMON`; the subcommand receives them as one
 :class:`Common`.
+
+``ingest NAME`` imports source NAME's module only (and ``ingest --help`` none): :func:`lazy_app` lists the
+subcommands from :data:`SUBCOMMANDS` and builds one when it runs; ``app`` has them all built.
 """
 
 from __future__ import annotations
@@ -14,12 +17,13 @@ from __future__ import annotations
 import inspect
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
+from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import typer
 
-from navida_data.cli.help import Command, Group
+from navida_data.cli.help import Command, LazyGroup, Loader, typer_command
 from navida_data.cli.options import (
     EngineName,
     JsonOut,
@@ -30,20 +34,17 @@ from navida_data.cli.options import (
     Strict,
     Workers,
 )
-from navida_data.cli.render import console, json_summary, kv_table, stage_json
-from navida_data.engine import EngineConfig, EngineLike
 from navida_data.sources import registry
-from navida_data.sources.base import Source
 from navida_data.sources.options import cli_parameters, cli_values
-from navida_data.stages.ingest import DEFAULT_SHARD_EPISODES, IngestConfig, IngestResult
-from navida_data.storage.model import StageEntry
+from navida_data.storage.layout import DEFAULT_SHARD_EPISODES
 from navida_data.words import plural
 
 if TYPE_CHECKING:
+    from navida_data.engine import EngineLike
+    from navida_data.sources.base import Source
     from navida_data.sources.mcap.source import LogPlan
-
-app = typer.Typer(help="Turn trajectories into a dataset directory (trajectories + frames).",
-                  no_args_is_help=True, cls=Group)
+    from navida_data.stages.ingest import IngestConfig, IngestResult
+    from navida_data.storage.model import StageEntry
 
 
 @dataclass(frozen=True)
@@ -62,10 +63,14 @@ class Common:
     """Filled by :meth:`run` with the ingest's ``--json`` summary."""
 
     def ingest_config(self) -> IngestConfig:
+        from navida_data.stages.ingest import IngestConfig
+
         return IngestConfig(max_episodes=self.shard_episodes, strict=self.strict,
                             max_reject_fraction=self.max_reject_fraction)
 
     def run(self, source: Source) -> IngestResult | None:
+        from navida_data.engine import EngineConfig
+
         return run_and_report(source, self.out, self.ingest_config(), self.overwrite,
                               EngineConfig(self.engine, self.workers), self.summary)
 
@@ -95,9 +100,9 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 dataclass, :mod:`navida_data.sources.options`) and :data:`COMMON`."""
 
 
-def command(kind: str) -> Callable[..., None]:
-    """Register ``ingest KIND``: its source's options (from the config dataclass) and the shared ones;
-    it builds the source by keyword through the registry and runs the ingest."""
+def function(kind: str) -> Callable[..., None]:
+    """The function of ``ingest KIND``: its source's options (from the config dataclass) and the shared ones
+    as parameters; it builds the source by keyword through the registry and runs the ingest."""
     cls = registry.config_class(kind)
     defaults = {f.name: f.default for f in fields(Common)}
     own = cli_parameters(cls)
@@ -107,9 +112,10 @@ def command(kind: str) -> Callable[..., None]:
                                 default=inspect.Parameter.empty if n == "out" else defaults[n]) for n in COMMON]
     required = [p for p in own if p.default is inspect.Parameter.empty]
     optional = [p for p in own if p.default is not inspect.Parameter.empty]
-    help_text, epilog = SUBCOMMANDS[kind]
 
     def wrapper(**kw: Any) -> None:
+        from navida_data.cli.render import json_summary
+
         common = Common(**{n: kw.pop(n) for n in COMMON})
         with json_summary(common.json, common.summary):
             src = registry.make(kind, cli_values(cls, kw))
@@ -121,20 +127,49 @@ def command(kind: str) -> Callable[..., None]:
     params = required + shared[:1] + optional + shared[1:]
     wrapper.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]
     wrapper.__annotations__ = {p.name: p.annotation for p in params}
-    wrapper.__doc__ = help_text
+    wrapper.__doc__ = SUBCOMMANDS[kind][0]
     wrapper.__name__ = kind
-    app.command(kind, epilog=epilog, cls=Command)(wrapper)
     return wrapper
+
+
+def command(app: typer.Typer, kind: str) -> None:
+    """Register ``ingest KIND`` on ``app``."""
+    app.command(kind, epilog=SUBCOMMANDS[kind][1], cls=Command)(function(kind))
+
+
+class Subcommands(LazyGroup):
+    """``ingest``'s group: every subcommand listed from :data:`SUBCOMMANDS`, its source imported when it runs."""
+
+    def lazy_commands(self) -> dict[str, tuple[str | Callable[[], str], Loader]]:
+        return {kind: (help_, partial(typer_command, partial(command, kind=kind)))
+                for kind, (help_, _) in SUBCOMMANDS.items()}
+
+
+def lazy_app(kinds: tuple[str, ...] = ()) -> typer.Typer:
+    """The ``ingest`` group with subcommands ``kinds`` built, the others listed (built when they run)."""
+    app = typer.Typer(help="Turn trajectories into a dataset directory (trajectories + frames).",
+                      no_args_is_help=True, cls=Subcommands)
+    for kind in kinds:
+        command(app, kind)
+    return app
+
+
+def __getattr__(name: str) -> Any:
+    if name == "app":  # every subcommand built, for tests and :func:`navida_data.cli.main.build_app`
+        return lazy_app(tuple(SUBCOMMANDS))
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def run_and_report(source: Source, out: Path, cfg: IngestConfig, overwrite: bool,
                    engine: EngineLike = None, summary: dict[str, Any] | None = None) -> IngestResult | None:
     """Run the ingest and print its summary tables, also when too many episodes were rejected;
     ``summary`` gets its ``--json`` summary."""
-    from navida_data.stages.build import ingest_stage
+    from navida_data.stages.ingest import ingest_stage
 
     def show(_: str, entry: StageEntry, resumed: int) -> None:
         if summary is not None:
+            from navida_data.cli.render import stage_json
+
             summary.update(stage_json("ingest", entry, out, resumed))
         print_ingest(entry, out, resumed)
 
@@ -159,6 +194,8 @@ def frames_line(counts: dict[str, Any]) -> str | None:
 
 
 def print_ingest(stage: StageEntry, out: Path, resumed: int = 0) -> None:
+    from navida_data.cli.render import console, kv_table
+
     counts = stage["counts"]
     order = ("input_episodes", "ingested", "rejected", "trajectories", "frames", "annotated_with_frames",
              "trajectories_without_frames")
@@ -180,6 +217,8 @@ def print_ingest(stage: StageEntry, out: Path, resumed: int = 0) -> None:
 
 def print_plans(plans: list[LogPlan]) -> None:
     """The topics and clock each log was read with, and any damage found in it (one line each)."""
+    from navida_data.cli.render import console
+
     for p in plans:
         console.print(f"{p.log}: poses from {p.pose_topic} ({p.pose_kind}), images from "
                       f"{p.image_topic or 'nowhere (no image topic: no frames)'}, {p.clock} clock, "
@@ -189,6 +228,3 @@ def print_plans(plans: list[LogPlan]) -> None:
         for prob in p.problems:
             console.print(f"{p.log}: {prob.message}", soft_wrap=True, markup=False, style="yellow")
 
-
-for _kind in SUBCOMMANDS:
-    command(_kind)

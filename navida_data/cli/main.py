@@ -1,9 +1,10 @@
 """navida-data's command line: wiring of the commands, and the one-line error policy.
 
 A command's module is imported only when that command runs (``navida-data chunk`` imports neither
-the ingest sources with OpenCV nor the trainer's torch): :func:`main` registers the one command
-named on the command line, and everything else (``--help``, a mistyped name, ``app`` for tests)
-gets the whole app, in the same order, from :func:`build_app`.
+the ingest sources with OpenCV nor the trainer's torch, and ``--help`` imports no command module at all):
+:func:`main` runs :func:`lazy_app`, which lists every command by name and help (read from the command
+modules' source, not imported) and builds only the command named on the command line; ``app`` (for
+tests) is the whole app, every command built, from :func:`build_app`.
 
 The work commands (:data:`DIRECT`) are called straight from the command line when
 :func:`navida_data.cli.fastparse.parse` reads it (Typer's parse imports pydantic and builds a validator
@@ -14,16 +15,19 @@ ask whether the input is a pandas object (about 0.3 s of CPU, the largest part o
 
 from __future__ import annotations
 
+import ast
 import importlib
 import os
 import sys
 from collections.abc import Callable
+from functools import cache, partial
+from pathlib import Path
 from typing import Any
 
 import typer
 
 from navida_data import __version__
-from navida_data.cli.help import Command, Group
+from navida_data.cli.help import Command, Group, LazyGroup, Loader, typer_command
 
 GROUPS: tuple[tuple[str, str], ...] = (("ingest", "navida_data.cli.ingest"), ("export", "navida_data.cli.export"))
 """Sub-command groups: (name, module with an ``app``)."""
@@ -67,21 +71,82 @@ def _root(version: bool = typer.Option(False, "--version", callback=_version, is
     """Build NaVIDA's HPAC-chunked IDS and VLN training data."""
 
 
-def build_app(only: str | None = None) -> typer.Typer:
+def build_app(only: str | None = None, cls: type[Group] = Group) -> typer.Typer:
     """The command-line app: every command, or only the command ``only`` (the others' modules are
     not imported)."""
     app = typer.Typer(name="navida-data", help="Build NaVIDA's HPAC-chunked IDS and VLN training data.",
-                      no_args_is_help=True, pretty_exceptions_enable=False, cls=Group)
+                      no_args_is_help=True, pretty_exceptions_enable=False, cls=cls)
     app.callback()(_root)
+    for name, target, epilog in COMMANDS:
+        if only in (None, name):
+            _register(app, name, target, epilog)
     for name, module in GROUPS:
         if only in (None, name):
             app.add_typer(importlib.import_module(module).app, name=name)
-    for name, target, epilog in COMMANDS:
-        if only in (None, name):
-            module, fn = target.split(":")
-            fn_ = getattr(importlib.import_module(f"navida_data.cli.{module}"), fn)
-            app.command(name, epilog=epilog, cls=Command)(fn_)
     return app
+
+
+def _register(app: typer.Typer, name: str, target: str, epilog: str) -> None:
+    module, fn = target.split(":")
+    app.command(name, epilog=epilog, cls=Command)(getattr(importlib.import_module(f"navida_data.cli.{module}"), fn))
+
+
+@cache
+def _source_tree(module: str) -> ast.Module | None:
+    """The parsed source of ``navida_data.cli.MODULE`` (None where the package ships no source)."""
+    try:
+        return ast.parse((Path(__file__).parent / f"{module}.py").read_text(encoding="utf-8"))
+    except (OSError, SyntaxError, ValueError):
+        return None
+
+
+def command_help(target: str) -> str:
+    """The help of command ``module:function`` as Typer shows it (its docstring), read from the module's
+    source without importing it."""
+    module, fn = target.split(":")
+    tree = _source_tree(module)
+    for node in tree.body if tree is not None else ():
+        if isinstance(node, ast.FunctionDef) and node.name == fn:
+            return ast.get_docstring(node) or ""
+    return getattr(importlib.import_module(f"navida_data.cli.{module}"), fn).__doc__ or ""  # no source: import
+
+
+def group_help(module: str) -> str:
+    """The help of command group ``module`` (its ``typer.Typer(help=...)``), read likewise."""
+    tree = _source_tree(module.rpartition(".")[2])
+    for node in ast.walk(tree) if tree is not None else ():
+        if isinstance(node, ast.Call) and getattr(node.func, "attr", getattr(node.func, "id", "")) == "Typer":
+            for kw in node.keywords:
+                if kw.arg == "help":
+                    return str(ast.literal_eval(kw.value))
+    return str(importlib.import_module(module).app.info.help or "")
+
+
+def _group_loader(module: str) -> Loader:
+    def load() -> Any:
+        mod = importlib.import_module(module)
+        return typer.main.get_group(getattr(mod, "lazy_app", lambda: mod.app)())
+    return load
+
+
+class Root(LazyGroup):
+    """The top-level group as :func:`main` runs it: every command listed (:data:`COMMANDS`, then
+    :data:`GROUPS`, as :func:`build_app` orders them), a command's module imported when it runs."""
+
+    def lazy_commands(self) -> dict[str, tuple[str | Callable[[], str], Loader]]:
+        out: dict[str, tuple[str | Callable[[], str], Loader]] = {}
+        for name, target, epilog in COMMANDS:
+            register = partial(_register, name=name, target=target, epilog=epilog)
+            out[name] = (partial(command_help, target), partial(typer_command, register))
+        for name, module in GROUPS:
+            out[name] = (partial(group_help, module), _group_loader(module))
+        return out
+
+
+def lazy_app() -> typer.Typer:
+    """The app :func:`main` runs: the same commands, help and order as :func:`build_app`'s, none built
+    until it runs."""
+    return build_app("", cls=Root)
 
 
 def command_of(argv: list[str]) -> str | None:
@@ -104,20 +169,20 @@ class NoPandas:
 def direct_call(argv: list[str]) -> tuple[Callable[..., Any], dict[str, Any]] | None:
     """(the command's function, its keyword arguments) for a :data:`DIRECT` command line that
     :mod:`~navida_data.cli.fastparse` reads; None where Typer parses it."""
-    from navida_data.cli.fastparse import parse
-
     if not argv or argv[0] not in DIRECT:
         return None
+    from navida_data.cli.fastparse import parse
+
     target = dict((name, t) for name, t, _ in COMMANDS).get(argv[0])
     if target is not None:
         module, name = target.split(":")
         fn, rest = getattr(importlib.import_module(f"navida_data.cli.{module}"), name), argv[1:]
-    else:
-        group = importlib.import_module(dict(GROUPS)[argv[0]]).app
-        fns = {c.name or c.callback.__name__: c.callback for c in group.registered_commands if c.callback}
-        if len(argv) < 2 or argv[1] not in fns:
+    else:  # ``ingest KIND``: only that source's function is built
+        from navida_data.cli.ingest import SUBCOMMANDS, function
+
+        if len(argv) < 2 or argv[1] not in SUBCOMMANDS:
             return None
-        fn, rest = fns[argv[1]], argv[2:]
+        fn, rest = function(argv[1]), argv[2:]
     kwargs = parse(fn, rest)
     return None if kwargs is None else (fn, kwargs)
 
@@ -142,7 +207,7 @@ def main() -> None:
     try:
         call = direct_call(sys.argv[1:])
         if call is None:
-            build_app(command)()
+            lazy_app()()
         else:
             call[0](**call[1])
     except (NavidaError, OSError) as e:

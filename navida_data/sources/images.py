@@ -13,10 +13,12 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 import numpy as np
-from PIL import Image
 
 from navida_data.errors import InputError, NavidaError
+from navida_data.lazy import lazy
 from navida_data.sources.base import Frame
+
+Image = lazy("PIL.Image")  # Pillow on the first image check: a source that checks none (synthetic) never loads it
 
 DEFAULT_MAX_PIXELS = 4096 * 4096
 

@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import importlib
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from navida_data.errors import ConfigError
-from navida_data.sources.base import Source
 from navida_data.sources.options import make_config
+
+if TYPE_CHECKING:
+    from navida_data.sources.base import Source
 
 SOURCES: dict[str, tuple[str, str, str]] = {
     "synthetic": ("navida_data.sources.synthetic", "SyntheticConfig", "SyntheticSource"),

@@ -9,27 +9,20 @@ rejected, before the error propagates.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from navida_data.engine import EngineConfig, EngineLike, make_engine
-from navida_data.errors import TooManyRejects
-from navida_data.sources.base import Source
 from navida_data.stages.chunk import run_chunk
 from navida_data.stages.ids import run_build_ids
-from navida_data.stages.ingest import IngestConfig, IngestResult, run_ingest
+from navida_data.stages.ingest import IngestResult, OnStage, ingest_stage
 from navida_data.stages.vln import run_build_vln
 from navida_data.storage.dataset_dir import writing
-from navida_data.storage.manifest import load_manifest
-from navida_data.storage.model import StageEntry, StageResult
+from navida_data.storage.model import StageResult
 
 if TYPE_CHECKING:
     from navida_data.pipeline import Pipeline
-
-OnStage = Callable[[str, StageEntry, int], None]
-"""``on_stage(stage, manifest entry, shards resumed)``."""
 
 
 @dataclass
@@ -38,21 +31,6 @@ class BuildResult:
 
     ingest: IngestResult
     stages: dict[str, StageResult] = field(default_factory=dict)
-
-
-def ingest_stage(source: Source, out: Path, cfg: IngestConfig, overwrite: bool = False,
-                 engine: EngineLike = None, on_stage: OnStage | None = None) -> IngestResult:
-    """:func:`~navida_data.stages.ingest.run_ingest`, reporting the ingest entry to ``on_stage``
-    also when the reject fraction was exceeded (then :class:`TooManyRejects` propagates)."""
-    try:
-        res = run_ingest(source, out, cfg, overwrite, engine)
-    except TooManyRejects:
-        if on_stage is not None:
-            on_stage("ingest", load_manifest(out)["stages"]["ingest"], 0)
-        raise
-    if on_stage is not None:
-        on_stage("ingest", load_manifest(out)["stages"]["ingest"], res.resumed_shards)
-    return res
 
 
 def engine_for(pl: Pipeline, kind: str | None = None, workers: int | None = None) -> EngineConfig:

@@ -16,7 +16,7 @@ refused, naming what changed.
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,6 +31,7 @@ from navida_data.sources.mixture import MixtureSource
 from navida_data.stages.runner import Job, clear_stale, publish, run_jobs, stage_key
 from navida_data.storage import columns, layout, safefs
 from navida_data.storage.dataset_dir import writing
+from navida_data.storage.layout import DEFAULT_SHARD_EPISODES
 from navida_data.storage.manifest import load_manifest
 from navida_data.storage.model import IngestPlan, IngestShardRecord, Manifest, RejectRecord, StageEntry, TrajectoryRow
 from navida_data.storage.schemas import get_schema, image_structs, to_table
@@ -53,10 +54,6 @@ released data (a StreamVLN entry whose frame folder was never shipped) or not ep
 robot log's stretch without motion), not bad input: they are listed
 in rejects.jsonl so every input episode is accounted for, but not held against
 --max-reject-fraction."""
-
-DEFAULT_SHARD_EPISODES = 1_000
-"""Episodes per shard at most by default: enough shards for every worker on inputs of a few
-thousand episodes, and bounded memory per job."""
 
 PLAN_FILE = "plan.json"
 
@@ -459,3 +456,21 @@ def _finish(root: Path, source: Source, cfg: IngestConfig, key: str, records: li
         raise TooManyRejects(len(counted), n_input, cfg.max_reject_fraction, str(root / layout.REJECTS))
     return result
 
+
+OnStage = Callable[[str, StageEntry, int], None]
+"""``on_stage(stage, manifest entry, shards resumed)``."""
+
+
+def ingest_stage(source: Source, out: Path, cfg: IngestConfig, overwrite: bool = False,
+                 engine: EngineLike = None, on_stage: OnStage | None = None) -> IngestResult:
+    """:func:`~navida_data.stages.ingest.run_ingest`, reporting the ingest entry to ``on_stage``
+    also when the reject fraction was exceeded (then :class:`TooManyRejects` propagates)."""
+    try:
+        res = run_ingest(source, out, cfg, overwrite, engine)
+    except TooManyRejects:
+        if on_stage is not None:
+            on_stage("ingest", load_manifest(out)["stages"]["ingest"], 0)
+        raise
+    if on_stage is not None:
+        on_stage("ingest", load_manifest(out)["stages"]["ingest"], res.resumed_shards)
+    return res

@@ -13,6 +13,9 @@ PROGRESS_DIR = "_progress"
 SHARD_FILE_PATTERN = "shard-{shard:05d}-{part:03d}.parquet"
 SHARD_FILE_RE = re.compile(r"shard-(\d{5})-(\d{3})\.parquet$")
 PROGRESS_FILE_PATTERN = "shard-{shard:05d}.json"
+DEFAULT_SHARD_EPISODES = 1_000
+"""Episodes per ingest shard at most by default: enough shards for every worker on inputs of a few
+thousand episodes, and bounded memory per job."""
 
 TABLES = ("trajectories", "frames", "chunks", "ids", "vln")
 STAGES = ("ingest", "chunk", "ids", "vln")

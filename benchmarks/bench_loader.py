@@ -1,7 +1,7 @@
 """Loader benchmark: samples/s per core delivered decoded and resized to 308x252 (W x H).
 
 Over one synthetic dataset shaped like R2R (three instructions per path), in the same run, one
-thread each (best of 3 rounds, the ways interleaved per round):
+thread each, CPU time (best of 5 rounds, the ways interleaved per round):
 
 * ``loader``: :class:`navida_data.train.loader.NavidaDataset` over its VLN samples (episode-aligned
   shards, every frame read and decoded once per worker pass, OpenCV), delivering each sample's
@@ -13,8 +13,8 @@ thread each (best of 3 rounds, the ways interleaved per round):
   ``export navida-jsonl`` (a JSONL of image paths), the history subsampled from the paths as its
   ``convert_example`` does, then every image of every sample opened from its JPEG file with PIL,
   converted to RGB and resized to 308x252 as its collate does;
-* ``limit``: decoding every distinct frame the delivered samples reference once, from memory (no
-  resize, no sample assembly): what a perfect reader cannot beat; ``limit_resized`` adds the
+* ``limit``: decoding every distinct frame the delivered samples reference once, from memory, to RGB
+  as the loader must deliver it (no resize, no sample assembly): what a perfect reader cannot beat; ``limit_resized`` adds the
   resize (the loader's own minimum work), for the VLN samples and for the mix's samples.
 
 Ratios: ``loader / navida`` (the goal: at least 5x), ``loader / limit_resized`` and
@@ -77,7 +77,7 @@ def _distinct_frames(root: Path, sample_ids: set[str]) -> list[bytes]:
     return list(distinct.values())
 
 
-def bench_loader(tmp: Path, episodes: int = 24, max_samples: int = 1500, repeat: int = 3) -> dict[str, float]:
+def bench_loader(tmp: Path, episodes: int = 24, max_samples: int = 1500, repeat: int = 5) -> dict[str, float]:
     """Samples/s of the readers over the same samples (VLN: the first ``max_samples``; the mix:
     one epoch of VLN and IDS), one thread each; every timing is the best of ``repeat`` rounds."""
     import torch
@@ -126,9 +126,11 @@ def bench_loader(tmp: Path, episodes: int = 24, max_samples: int = 1500, repeat:
             imgs = [Image.open(p).convert("RGB").resize(SIZE) for p in [*hist, paths[-1]]]
             assert imgs[0].size == SIZE
 
+    rgb = getattr(cv2, "IMREAD_COLOR_RGB", cv2.IMREAD_COLOR)  # the loader's output: RGB, decoded as the loader does
+
     def decode_all(bs: list[bytes], resize: bool) -> None:
         for b in bs:
-            img = cv2.imdecode(np.frombuffer(b, np.uint8), cv2.IMREAD_COLOR)
+            img = cv2.imdecode(np.frombuffer(b, np.uint8), rgb)
             if resize:
                 cv2.resize(img, SIZE, interpolation=cv2.INTER_LINEAR)
 
@@ -138,9 +140,9 @@ def bench_loader(tmp: Path, episodes: int = 24, max_samples: int = 1500, repeat:
     best = dict.fromkeys(runs, float("inf"))
     for _ in range(repeat):
         for name, fn in runs.items():
-            t = time.perf_counter()
+            t = time.process_time()  # CPU time: one thread each, and on a shared machine the per-core rate
             fn()
-            best[name] = min(best[name], time.perf_counter() - t)
+            best[name] = min(best[name], time.process_time() - t)
     rate = {k: (n_mix if k.startswith("mix") else n) / v for k, v in best.items()}
     return {"vln_samples": n, "mix_samples": n_mix, "images_per_sample": sum(k for _, k in vln) / n,
             "distinct_frames": len(blobs), "mix_distinct_frames": len(mix_blobs),

@@ -41,6 +41,7 @@ batches, given to ``load_state_dict()`` of a new loader, yields exactly the rest
 from __future__ import annotations
 
 import sys
+from bisect import bisect_right
 from collections import Counter, deque
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -186,20 +187,27 @@ class _Part:
     """One shard's files of one table: paths, and the first row of each row group (and the total)."""
 
     paths: tuple[Path, ...]
-    starts: np.ndarray  # len = row groups + 1
+    starts: tuple[int, ...]  # len = row groups + 1
     groups: tuple[tuple[int, int], ...]  # (file index, row group in file) per row group
 
     @property
     def rows(self) -> int:
-        return int(self.starts[-1])
+        return self.starts[-1]
 
     def locate(self, row: int) -> tuple[int, int]:
-        g = int(np.searchsorted(self.starts, row, side="right")) - 1
-        return g, row - int(self.starts[g])
+        g = bisect_right(self.starts, row) - 1  # once per sample and frame: no numpy call
+        return g, row - self.starts[g]
 
-    def read(self, g: int, columns: list[str]) -> pa.Table:
+    def read(self, g: int, columns: list[str], opened: dict[Path, pq.ParquetFile] | None = None) -> pa.Table:
+        """Row group ``g``; ``opened`` keeps each file's parsed footer for the next read of it."""
         f, i = self.groups[g]
-        return pq.ParquetFile(self.paths[f]).read_row_group(i, columns=columns)
+        path = self.paths[f]
+        pf = opened.get(path) if opened is not None else None
+        if pf is None:
+            pf = pq.ParquetFile(path)
+            if opened is not None:
+                opened[path] = pf
+        return pf.read_row_group(i, columns=columns)
 
 
 def _parts(root: Path, files: Iterable[Any], table: str) -> dict[int, _Part]:
@@ -225,7 +233,7 @@ def _parts(root: Path, files: Iterable[Any], table: str) -> dict[int, _Part]:
             for i in range(pf.metadata.num_row_groups):
                 starts.append(starts[-1] + pf.metadata.row_group(i).num_rows)
                 groups.append((j, i))
-        out[k] = _Part(tuple(sorted(paths)), np.array(starts, dtype=np.int64), tuple(groups))
+        out[k] = _Part(tuple(sorted(paths)), tuple(starts), tuple(groups))
     return out
 
 
@@ -472,6 +480,7 @@ class _ShardWork:
         self.ds, self.shard, self.left, self.buffers = ds, shard, len(at), buffers
         self.configs = ds.cfg.configs
         self.cols: dict[tuple[int, int], dict[str, list[Any]]] = {}
+        self.opened: dict[Path, pq.ParquetFile] = {}  # for this shard's life
         self.uses: Counter[tuple[int, int]] = Counter()
         for c, r in zip(cfg.tolist(), row.tolist()):
             self.uses[(c, self.ds.tables[self.configs[c]][shard].locate(r)[0])] += 1
@@ -482,13 +491,13 @@ class _ShardWork:
 
     def _frames_plan(self, need: list[int], at: np.ndarray, cfg: np.ndarray, row: np.ndarray) -> None:
         part = self.ds.frames[self.shard]
-        fr = pa.concat_tables([pq.ParquetFile(p).read(columns=["episode_id", "step"]) for p in part.paths])
+        fr = pa.concat_tables([self._file(p).read(columns=["episode_id", "step"]) for p in part.paths])
         fid_of = {key: i for i, key in enumerate(zip(fr.column("episode_id").to_pylist(),
                                                       fr.column("step").to_pylist()))}
         self.fparts, self.last = part, np.full(part.rows, -1, dtype=np.int64)
         for i in need:
             table = self.ds.tables[self.configs[i]][self.shard]
-            col = pa.concat_arrays([pq.ParquetFile(p).read(columns=["frames"]).column("frames").combine_chunks()
+            col = pa.concat_arrays([self._file(p).read(columns=["frames"]).column("frames").combine_chunks()
                                     for p in table.paths])
             flat = col.flatten()
             keys = zip(flat.field("episode_id").to_pylist(), flat.field("step").to_pylist())
@@ -507,11 +516,17 @@ class _ShardWork:
         self.encoded: dict[int, bytes] = {}
         self.decoded: dict[int, tuple[torch.Tensor, np.ndarray]] = {}  # (3, H, W) views, the (H, W, 3) arrays
 
+    def _file(self, path: Path) -> pq.ParquetFile:
+        pf = self.opened.get(path)
+        if pf is None:
+            pf = self.opened[path] = pq.ParquetFile(path)
+        return pf
+
     def _columns(self, c: int, g: int) -> dict[str, list[Any]]:
         cols = self.cols.get((c, g))
         if cols is None:
             names = [*TEXT_COLUMNS, *(["images"] if self.ds.embedded[self.configs[c]] else [])]
-            t = self.ds.tables[self.configs[c]][self.shard].read(g, names)
+            t = self.ds.tables[self.configs[c]][self.shard].read(g, names, self.opened)
             cols = self.cols[(c, g)] = {n: t.column(n).to_pylist() for n in names}
         return cols
 
@@ -525,8 +540,8 @@ class _ShardWork:
             if g in self.read_groups:
                 raise RuntimeError(f"frame {f} of shard {self.shard} was dropped before its last use")
             self.read_groups.add(g)
-            lo, hi = int(self.fparts.starts[g]), int(self.fparts.starts[g + 1])
-            images = image_bytes_array(self.fparts.read(g, ["image"]).column("image"))  # datasets Image structs
+            lo, hi = self.fparts.starts[g], self.fparts.starts[g + 1]
+            images = image_bytes_array(self.fparts.read(g, ["image"], self.opened).column("image"))  # datasets Image structs
             for j in np.flatnonzero(self.last[lo:hi] >= 0).tolist():
                 if lo + j not in self.decoded:
                     self.encoded[lo + j] = images[j].as_py()

@@ -14,8 +14,9 @@ thread each, CPU time (best of 5 rounds, the ways interleaved per round):
   ``convert_example`` does, then every image of every sample opened from its JPEG file with PIL,
   converted to RGB and resized to 308x252 as its collate does;
 * ``limit``: decoding every distinct frame the delivered samples reference once, from memory, to RGB
-  as the loader must deliver it (no resize, no sample assembly): what a perfect reader cannot beat; ``limit_resized`` adds the
-  resize (the loader's own minimum work), for the VLN samples and for the mix's samples.
+  as the loader must deliver it (no resize, no sample assembly): what a perfect reader cannot beat;
+  ``limit_resized`` adds the resize (the loader's own minimum work), for the VLN samples and for the
+  mix's samples.
 
 Ratios: ``loader / navida`` (the goal: at least 5x), ``loader / limit_resized`` and
 ``mix / mix_limit_resized`` (the goal: at least 0.8 each) and ``loader / limit``.

@@ -541,7 +541,8 @@ class _ShardWork:
                 raise RuntimeError(f"frame {f} of shard {self.shard} was dropped before its last use")
             self.read_groups.add(g)
             lo, hi = self.fparts.starts[g], self.fparts.starts[g + 1]
-            images = image_bytes_array(self.fparts.read(g, ["image"], self.opened).column("image"))  # datasets Image structs
+            group = self.fparts.read(g, ["image"], self.opened)
+            images = image_bytes_array(group.column("image"))  # datasets Image structs
             for j in np.flatnonzero(self.last[lo:hi] >= 0).tolist():
                 if lo + j not in self.decoded:
                     self.encoded[lo + j] = images[j].as_py()

@@ -284,31 +284,64 @@ def _call(fn: Callable[[T], R], job: T) -> R:
     return fn(job)
 
 
-# Waits for the driver to exit (its stdin pipe closes, however the driver died), then SIGKILLs every
-# process whose environment holds the driver's marker, for at least two seconds and until none has
-# been found for one (a process a dying raylet starts late is caught too; 15 s at most): the
-# processes of the local Ray that the driver started (GCS, raylet, workers, dashboard and runtime-env
-# agents) inherit it from the driver, so they are found even when the driver died in ray.init.
+# Waits for the driver to exit (its stdin pipe closes, however the driver died), then SIGKILLs the
+# processes of the local Ray that the driver started: those whose environment holds the driver's
+# marker (GCS, raylet, workers inherit it, so they are found even when the driver died in the middle
+# of ray.init) and every descendant of one. Descendants are tracked by parent pid while the driver
+# lives (a scan a second), because Ray's dashboard and runtime-env agents overwrite the memory that
+# /proc/PID/environ shows when they set their process title, and are orphaned once the raylet dies.
+# A tracked pid is killed only while its start time is the one seen (no pid reuse). The kill goes
+# on for at least two seconds and until none has been found for one (15 s at most).
 _REAPER = r"""
 import os, select, sys, time
-mark = ("%s=%s" % (sys.argv[1], sys.argv[2])).encode() + b"\0"
+mark = b"\0" + ("%s=%s" % (sys.argv[1], sys.argv[2])).encode() + b"\0"
+me, known = os.getpid(), {}  # pid -> [start time, parent pid, ours]
+
+def scan():
+    live = set()
+    for d in os.listdir("/proc"):
+        if not d.isdigit() or int(d) == me:
+            continue
+        pid = int(d)
+        try:
+            with open("/proc/%d/stat" % pid, "rb") as f:
+                rest = f.read().rsplit(b")", 1)[1].split()
+            ppid, start = int(rest[1]), rest[19]  # fields 4 and 22 of stat(5)
+        except (OSError, IndexError, ValueError):
+            continue
+        if rest[0] in (b"Z", b"X"):  # dead already: nothing to kill
+            known.pop(pid, None)
+            continue
+        live.add(pid)
+        k = known.get(pid)
+        if k is None or k[0] != start:
+            try:
+                with open("/proc/%d/environ" % pid, "rb") as f:
+                    ours = mark in b"\0" + f.read()
+            except OSError:
+                ours = False
+            known[pid] = [start, ppid, ours]
+    for pid in [p for p in known if p not in live]:
+        del known[pid]
+    grew = True
+    while grew:  # a child of one of ours is ours, whatever the order /proc lists them in
+        grew = False
+        for k in known.values():
+            if not k[2] and k[1] in known and known[k[1]][2]:
+                k[2] = grew = True
+
 while not (select.select([0], [], [], 1.0)[0] and not os.read(0, 1)):
-    pass
+    scan()
 start = quiet = time.monotonic()
 while time.monotonic() - start < 2.0 or (time.monotonic() - quiet < 1.0 and time.monotonic() - start < 15.0):
-    for d in os.listdir("/proc"):
-        if d.isdigit() and int(d) != os.getpid():
+    scan()
+    for pid, k in list(known.items()):
+        if k[2]:
             try:
-                with open("/proc/%s/environ" % d, "rb") as f:
-                    env = b"\0" + f.read()
+                os.kill(pid, 9)
+                quiet = time.monotonic()
             except OSError:
-                continue
-            if b"\0" + mark in env:
-                try:
-                    os.kill(int(d), 9)
-                    quiet = time.monotonic()
-                except OSError:
-                    pass
+                pass
     time.sleep(0.2)
 """
 

@@ -731,6 +731,57 @@ def test_the_ray_reaper_stops_what_the_driver_started_before_ray_init_returned(t
                 pass
 
 
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="Linux only")
+def test_the_ray_reaper_stops_an_orphaned_descendant_that_does_not_show_the_marker(tmp_path):
+    """Ray's dashboard and runtime-env agents are started by the raylet and overwrite what
+    /proc/PID/environ shows when they set their process title, so the marker is not seen there;
+    once the raylet dies they are orphans. Here: a marked process (the raylet) starts a grandchild
+    with an empty environment, then dies; the driver is SIGKILLed: the grandchild is gone within 5 s
+    (the first reaper, matching the environment only, left it running)."""
+    import signal
+    import time
+
+    pidfile = tmp_path / "pid"
+    raylet = ("import subprocess, sys, time\n"
+              "p = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(600)'], env={}, "
+              "start_new_session=True)\n"
+              f"open({str(pidfile)!r}, 'w').write(str(p.pid))\n"
+              "time.sleep(600)\n")
+    script = ("import subprocess, sys, time\n"
+              "from navida_data.engine import _start_reaper\n"
+              "_start_reaper()\n"
+              f"r = subprocess.Popen([sys.executable, '-c', {raylet!r}], start_new_session=True)\n"
+              "print(r.pid, flush=True)\n"
+              "time.sleep(600)\n")
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parents[1])}
+    driver = subprocess.Popen([sys.executable, "-c", script], env=env, start_new_session=True, stdout=subprocess.PIPE)
+    agent = None
+    try:
+        raylet_pid = int(driver.stdout.readline())
+        deadline = time.monotonic() + 60
+        while not pidfile.exists() or not pidfile.read_text():
+            assert time.monotonic() < deadline and driver.poll() is None
+            time.sleep(0.05)
+        agent = int(pidfile.read_text())
+        time.sleep(2.5)  # the reaper has scanned the tree at least once meanwhile
+        os.kill(raylet_pid, signal.SIGKILL)  # the agent is an orphan now
+        driver.send_signal(signal.SIGKILL)
+        driver.wait()
+        time.sleep(5)
+        try:
+            state = Path(f"/proc/{agent}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            state = "gone"
+        assert state in ("gone", "Z"), state
+    finally:
+        driver.kill()
+        if agent is not None:
+            try:
+                os.kill(agent, signal.SIGKILL)
+            except OSError:
+                pass
+
+
 # --- also: arbitrary JSON in the manifest and every progress record, every command ------------------
 
 from hypothesis import HealthCheck, given, settings  # noqa: E402

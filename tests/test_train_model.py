@@ -129,3 +129,19 @@ def test_weighted_first_token_and_padding():
         torch.set_grad_enabled(True)
     assert den2[1] == den[1] + 2 and num2[1] == pytest.approx(float(num[1] + 2 * first), rel=1e-5)
     assert torch.equal(num2[[0, 2]], num[[0, 2]]) and same
+
+
+def test_ids_pair_sees_current_and_goal_stacked_for_ids_only():
+    torch.manual_seed(0)
+    cfg = ModelConfig(dim=32, word_dim=16, ids_pair=True)
+    w = build_word_vocab(["walk to the red sofa", "stop here"])
+    a = build_action_vocab([])
+    batch = collate(_examples(np.random.default_rng(2)), w, a, cfg)
+    model = NavModel(cfg, len(w), len(a))
+    assert model.pair is not None and NavModel(ModelConfig(dim=32, word_dim=16), len(w), len(a)).pair is None
+    feat = model._pair(batch)
+    assert feat[:2].abs().sum() == 0 and feat[2].abs().sum() > 0            # VLN rows: zero; the IDS row: its pair
+    stacked = batch["images"][2, :2].flatten(0, 1).unsqueeze(0)              # (1, 6, H, W): current, then goal
+    assert torch.allclose(feat[2], model.pair(stacked)[0], atol=1e-5)
+    model.loss(batch).backward()
+    assert model.pair.proj.weight.grad is not None and model.pair.proj.weight.grad.abs().sum() > 0

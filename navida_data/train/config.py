@@ -15,7 +15,9 @@ class ModelConfig:
     """image_w x image_h: the model's input size (pixels); dim: width of every hidden state;
     word_dim: embedding size of words and action tokens; max_views: views per sample at most
     (8 history + current); max_target_tokens: decoding length limit, ``<eos>`` included; history_grad:
-    whether the CNN's gradient flows through the history views too (twice the cost)."""
+    whether the CNN's gradient flows through the history views too (twice the cost); ids_pair: IDS
+    samples also pass a second CNN that sees the current and the goal view stacked channel-wise (early
+    fusion: the relative pose from pixel differences), its feature added to the fused context."""
 
     image_w: int = 64
     image_h: int = 48
@@ -24,6 +26,7 @@ class ModelConfig:
     max_views: int = 9
     max_target_tokens: int = 16
     history_grad: bool = False
+    ids_pair: bool = False
 
     def __post_init__(self) -> None:
         if self.image_w < 16 or self.image_h < 16 or self.image_w % 16 or self.image_h % 16:

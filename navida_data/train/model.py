@@ -113,10 +113,10 @@ class ImageEncoder(nn.Module):
     less than 0.1% of their size, and the decoder fits the action prior from the text alone (the constant
     policy the earlier model learnt); normalised, every image's features have unit scale from step 0."""
 
-    def __init__(self, cfg: ModelConfig) -> None:
+    def __init__(self, cfg: ModelConfig, channels: int = 3) -> None:
         super().__init__()
         layers: list[nn.Module] = []
-        chans = [3, 16, 32, 64, 64]
+        chans = [channels, 16, 32, 64, 64]
         for i, (cin, cout) in enumerate(zip(chans, chans[1:])):
             k = 5 if i == 0 else 3
             layers += [nn.Conv2d(cin, cout, k, stride=2, padding=k // 2), nn.GroupNorm(8, cout), nn.ReLU()]
@@ -157,7 +157,8 @@ class NavModel(nn.Module):
         self.text = nn.GRU(e, d // 2, batch_first=True, bidirectional=True)
         self.query = nn.Linear(2 * d, d)
         self.task = nn.Embedding(len(TASKS), d)
-        self.fuse = nn.Sequential(nn.Linear(4 * d, d), nn.Tanh())
+        self.pair = ImageEncoder(cfg, channels=6) if cfg.ids_pair else None
+        self.fuse = nn.Sequential(nn.Linear((5 if cfg.ids_pair else 4) * d, d), nn.Tanh())
         self.tokens = nn.Embedding(n_actions, e, padding_idx=0)
         self.decoder = nn.GRU(e + d, d, batch_first=True)
         self.out = nn.Linear(d, n_actions)
@@ -191,7 +192,22 @@ class NavModel(nn.Module):
         attn = torch.softmax(scores.masked_fill(mask, -torch.inf), dim=1)
         h_attn = torch.einsum("bt,btd->bd", attn, h_words)
         h_mean = (h_words * (~mask).unsqueeze(2)).sum(1) / n_words.clamp(min=1).unsqueeze(1)
-        return self.fuse(torch.cat([h_views, h_attn, h_mean, task], dim=1))
+        parts = [h_views, h_attn, h_mean, task]
+        if self.pair is not None:
+            parts.append(self._pair(batch))
+        return self.fuse(torch.cat(parts, dim=1))
+
+    def _pair(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """(B, dim): the pair CNN's feature of each IDS sample's (current, goal) views stacked channel-wise;
+        zero for VLN samples."""
+        assert self.pair is not None
+        images = batch["images"]
+        out = torch.zeros(images.shape[0], self.cfg.dim)
+        ids = batch["task"] == TASKS.index("ids")
+        if bool(ids.any()):
+            pairs = images[ids][:, :2].flatten(1, 2)      # (n, 6, H, W): current then goal
+            out = out.masked_scatter(ids.unsqueeze(1), self.pair(pairs))
+        return out
 
     def forward(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """Logits (B, T, n_actions) for the teacher-forced decoder inputs ``batch['dec_in']``."""

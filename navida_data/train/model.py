@@ -12,7 +12,9 @@ decoder over the action-grammar tokens that VLN and IDS share (the paper's singl
   the training instructions (saved with the checkpoint) maps them to ids, unknown words to
   ``<unk>``; an embedding and a bidirectional GRU encode it, and the views' state attends over the
   words (what part of the instruction is next depends on what was seen). IDS samples have no
-  instruction: their text is the single token ``<ids>``.
+  instruction: their text is the single token ``<ids>``. With ``ModelConfig.ids_pair`` an IDS sample's
+  current and goal views also pass a second CNN stacked channel-wise (early fusion), its feature part of
+  the fused context (off by default).
 - A GRU decoder, initialised from the fused context (views, instruction, task), emits the target
   text as grammar tokens (``forward``, ``75``, ``cm``, ``,``, ``turn``, ``left``, ...,
   ``stop``, ``<eos>``); the loss is cross-entropy on the target tokens only (padding ignored), the

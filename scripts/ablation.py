@@ -251,7 +251,7 @@ def dataset_counts(dataset: Path) -> str:
     return f"{n:,} episodes ingested" if isinstance(n, int) else ""
 
 
-def run_note(times: Sequence[dict[str, Any]]) -> str:
+def run_note(times: Sequence[dict[str, Any]], total_runs: int) -> str:
     """What the runs took: wall seconds (range; medians per part) and CPU seconds (in all; medians per part)."""
     if not times:
         return ""
@@ -266,8 +266,8 @@ def run_note(times: Sequence[dict[str, Any]]) -> str:
         note += (f". CPU time, the figure that does not depend on the others' load: {total:,.0f} s for the "
                  f"{len(cpu)} runs that recorded it ({total / len(cpu):.0f} s a run; medians: training "
                  f"{np.median([c['train'] for c in cpu]):.0f} s, eval-nav {np.median([c['eval_nav'] for c in cpu]):.0f}"
-                 f" s, eval-ids {np.median([c['eval_ids'] for c in cpu]):.0f} s), so about "
-                 f"{total / len(cpu) * len(times) / 2 / 60:.0f} min of wall time on 2 free cores")
+                 f" s, eval-ids {np.median([c['eval_ids'] for c in cpu]):.0f} s), so the {total_runs} runs take "
+                 f"about {total / len(cpu) * total_runs / 2 / 60:.0f} min of wall time on 2 free cores")
     return note
 
 
@@ -317,7 +317,8 @@ def write_doc(a: argparse.Namespace, todo: Sequence[Run], commit: str | None = N
         status=status, date=f"{dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC", commit=commit, manifest=manifest,
         dataset=a.dataset.name, pipeline=_rel(a.out / "quick.toml" if a.quick else a.pipeline),
         counts=dataset_counts(a.dataset) or "see its manifest",
-        wall=f"{wall:,.0f} s ({wall / 60:.1f} min) in {len(invocations)} invocation(s)", per_run=run_note(run_times),
+        wall=f"{wall:,.0f} s ({wall / 60:.1f} min) in {len(invocations)} invocation(s)",
+        per_run=run_note(run_times, len(todo)),
         load=f"{min(loads):.1f}-{max(loads):.1f}", seeds=a.seeds, steps=a.steps, batch=a.batch,
         batch2=2 * a.batch, scarce=a.scarce, episodes=int(first["episodes"]), holdout=a.holdout,
         vln_seen=a.steps * a.batch, streams=a.streams, eval_every=a.eval_every, seeds_1=a.seeds - 1,
@@ -345,7 +346,7 @@ in closed loop in the synthetic world's unseen scenes. It is written by `make ab
 (`{cmd}`) from the current code; do not edit it by hand.
 
 - Made: {date}, commit {commit}, dataset `{dataset}` (manifest hash `{manifest}`; {counts}).
-- Wall time: {wall} on this 2-core machine ({streams} runs at a time under `nice -n 10`, load average
+- Wall time: {wall} on this 2-core machine ({streams} runs at a time under `nice -n 10` or more, load average
   {load} at the ends of the invocations; the machine is shared, so the time depends on the others'
   load){per_run}.
 

@@ -114,7 +114,8 @@ def test_doc_from_metrics(setting):
     manifest = __import__("hashlib").sha256((a.dataset / "manifest.json").read_bytes()).hexdigest()[:16]
     assert "commit abc1234" in text and f"manifest hash `{manifest}`" in text and "1,200 episodes" in text
     assert "5,400 s (90.0 min) in 2 invocation(s)" in text                      # wall summed over invocations
-    assert "a run took 160-160 s wall" in text and "2,880 s for the 30 runs" in text and "about 24 min" in text
+    assert "a run took 160-160 s wall" in text and "2,880 s for the 30 runs" in text
+    assert "the 30 runs take about 24 min" in text
     assert "Equal optimiser steps: every run takes 300" in text and "Equal VLN" in text
     assert "300 x 16 = 4800 VLN samples" in text
     assert "Partial" not in text

@@ -150,6 +150,7 @@ def test_synthetic_val_every_from_the_cli(tmp_path):
     import pyarrow.parquet as pq
 
     from navida_data.cli.main import app
+    from navida_data.stages.ingest import run_ingest
 
     for k, splits in ((2, {"train", "val_unseen"}), (0, {"train"})):
         out = tmp_path / f"v{k}"
@@ -157,6 +158,26 @@ def test_synthetic_val_every_from_the_cli(tmp_path):
                                        "--val-every", str(k), "--out", str(out), "--workers", "1"])
         assert res.exit_code == 0, res.output
         assert set(pq.read_table(out / "trajectories").column("split").to_pylist()) == splits
+    # the command line as a user runs it (read without Typer, cli/fastparse.py) gives the same shards as the
+    # pipeline file's val_every, and records it in the ingest's config
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "NAVIDA_NO_PROGRESS": "1", "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    done = subprocess.run([sys.executable, "-m", "navida_data", "ingest", "synthetic", "--episodes", "4",
+                           "--episodes-per-scene", "1", "--val-every", "2", "--out", str(tmp_path / "main"),
+                           "--workers", "1"], capture_output=True, text=True, env=env, timeout=300)
+    assert done.returncode == 0, done.stderr
+    pipe = tmp_path / "p.toml"
+    pipe.write_text('[ingest]\nsource = "synthetic"\nepisodes = 4\nepisodes_per_scene = 1\nval_every = 2\n[chunk]\n')
+    run_ingest(load_pipeline(pipe).source, tmp_path / "pipe", load_pipeline(pipe).ingest, engine=1)
+    manifests = [json.loads((tmp_path / d / "manifest.json").read_text())["stages"]["ingest"] for d in ("main", "pipe")]
+    assert manifests[0]["source"] == manifests[1]["source"] and manifests[0]["source"]["val_every"] == 2
+    for table in ("trajectories", "frames"):
+        files = sorted((tmp_path / "main" / table).glob("*.parquet"))
+        assert files and all(f.read_bytes() == (tmp_path / "pipe" / table / f.name).read_bytes() for f in files)
 
 
 def test_choices_are_one_enum_each():

@@ -406,6 +406,53 @@ def _samples_scaling(ctx: Context, n: int, one: tuple[float, float], start: tupl
     ]
 
 
+BALANCED_ROUNDS = 2
+"""How many times benchmark 3d measures each of its four runs (interleaved 1 and 2 workers; the least counts)."""
+
+
+def bench_scaling_balanced(ctx: Context) -> list[Result]:
+    """3d: benchmarks 3b/3c's 1,800 episodes ingested in two equal shards (``--shard-episodes 900``, not the
+    default 1,000 + 800) so that two workers have equal work: 2 workers against 1, through the three commands
+    and through `navida-data build`, and the CPU of each (what a pool of two costs beyond one process)."""
+    n = 300 if ctx.quick else 1800
+    half = (n + 1) // 2
+    base = ctx.tmp / f"bal-{n}"
+    _ingest(ctx, n, 1, base, "local", "--shard-episodes", half)
+    ann, images = navida_input(ctx, n)
+    p = ctx.tmp / f"bal-{n}.toml"
+    p.write_text(f'[ingest]\nsource = "navida"\nannotations = "{ann}"\nimages = "{images}"\n'
+                 f"max_reject_fraction = 1.0\n[ingest.shards]\nmax_episodes = {half}\n[chunk]\n[ids]\n[vln]\n")
+    three: dict[int, tuple[float, float]] = {}
+    build: dict[int, tuple[float, float]] = {}
+    for _ in range(BALANCED_ROUNDS):
+        for w in (1, 2):
+            d = ctx.tmp / f"bal-{n}-{w}"
+            shutil.copytree(base, d)
+            secs, _, _, cpu = _samples(ctx, d, w)
+            shutil.rmtree(d)
+            three[w] = min(three.get(w, (secs, cpu)), (secs, cpu))
+            shutil.copytree(base, d)
+            r = run_cli("build", p, "--out", d, "--workers", w, stages=True)
+            at = {stage: (wall, c) for stage, wall, c in r.stages}
+            got = (at["vln"][0] - at["ingest"][0], at["vln"][1] - at["ingest"][1])
+            shutil.rmtree(d)
+            build[w] = min(build.get(w, got), got)
+    shards = int(_manifest(base)["stages"]["ingest"]["num_shards"])
+    shutil.rmtree(base)
+    r3, rb = three[1][0] / three[2][0], build[1][0] / build[2][0]
+    return [
+        Result(f"3d. sample building scaling {n} episodes in {shards} equal shards, three commands", r3, "x",
+               "1 worker (s)", three[1][0], r3, ">= 1.7x", r3 >= 1.7,
+               note=f"--shard-episodes {half}: 1 worker {three[1][0]:.2f} s wall / {three[1][1]:.2f} s CPU, 2 workers "
+                    f"{three[2][0]:.2f} s wall / {three[2][1]:.2f} s CPU (least of {BALANCED_ROUNDS})"),
+        Result(f"3d. sample building scaling {n} episodes in {shards} equal shards, navida-data build", rb, "x",
+               "1 worker (s)", build[1][0], rb, ">= 1.7x", rb >= 1.7,
+               note=f"--shard-episodes {half}, the sample stages inside `build`: 1 worker {build[1][0]:.2f} s wall / "
+                    f"{build[1][1]:.2f} s CPU, 2 workers {build[2][0]:.2f} s wall / {build[2][1]:.2f} s CPU (least of "
+                    f"{BALANCED_ROUNDS}; the 2-worker CPU is this process's and its finished workers')"),
+    ]
+
+
 def bench_ray(ctx: Context) -> list[Result]:
     """4: the same build (ingest + chunk + build-ids + build-vln) on Ray and on local, 2 CPUs each."""
     try:
@@ -571,4 +618,5 @@ def bench_extrapolation(ctx: Context) -> list[Result]:
     return out
 
 
-BENCHMARKS = [bench_ingest, bench_samples, bench_ray, bench_ray_long, bench_hpac, bench_extrapolation]
+BENCHMARKS = [bench_ingest, bench_samples, bench_scaling_balanced, bench_ray, bench_ray_long, bench_hpac,
+              bench_extrapolation]

@@ -328,3 +328,70 @@ def test_ingest_is_a_stage_of_the_one_runner(tmp_path):
     run_ingest(src, d, IngestConfig(max_episodes=2), engine=1)
     assert "chunk_old" not in load_manifest(d)["stages"] and not (d / "chunks_old").exists()
     assert "chunk" in load_manifest(d)["stages"] and (d / "chunks").exists()  # built on this ingest: kept
+
+
+def test_overwrite_clears_by_the_one_rule_named_stages_included(tmp_path, monkeypatch):
+    """--overwrite clears through the runner's one rule (``clear_stale``, the ingest replaced): a named
+    downstream stage (``chunk_n1``) loses its files, records and entry exactly as under a changed
+    ingest key; with an unreadable manifest the stages are found on disk; a user's file refuses it,
+    and then nothing is deleted; the result is a fresh ingest's, byte for byte."""
+    import shutil
+
+    from navida_data.core.hpac import HPACConfig
+    from navida_data.stages import ingest as ingest_mod
+    from navida_data.stages import runner
+    from navida_data.stages.chunk import run_chunk
+
+    def files(root: Path) -> dict[str, bytes]:
+        return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+    def listing(root: Path) -> list[str]:
+        return sorted(str(p.relative_to(root)) for p in root.rglob("*"))
+
+    def dataset(root: Path) -> Path:
+        run_ingest(SyntheticSource(SyntheticConfig(episodes=4, seed=1, episodes_per_scene=2)), root,
+                   IngestConfig(max_episodes=2), engine=1)
+        run_chunk(root, HPACConfig(seed=0), engine=1)
+        run_chunk(root, HPACConfig(n=1), engine=1, name="n1")
+        return root
+
+    seen: list[tuple[bool, list[str]]] = []
+
+    def spy(root: Path, m, stage, key, keep_own=False, replace=False):  # type: ignore[no-untyped-def]
+        out = runner.clear_stale(root, m, stage, key, keep_own=keep_own, replace=replace)
+        seen.append((replace, listing(root)))
+        return out
+
+    monkeypatch.setattr(ingest_mod, "clear_stale", spy)
+    src = SyntheticSource(SyntheticConfig(episodes=4, seed=2, episodes_per_scene=2))
+    fresh = tmp_path / "fresh"
+    run_ingest(src, fresh, IngestConfig(max_episodes=2), engine=1)
+    d = dataset(tmp_path / "d")
+    assert "chunk_n1" in load_manifest(d)["stages"] and (d / "chunks_n1").is_dir()
+    by_key = tmp_path / "by_key"
+    shutil.copytree(d, by_key)
+    assert runner.clear_stale(by_key, load_manifest(by_key), "ingest", "0" * 16)  # a changed ingest key
+    assert load_manifest(by_key)["stages"] == {}
+    seen.clear()
+    run_ingest(src, d, IngestConfig(max_episodes=2), overwrite=True, engine=1)
+    assert seen[0] == (True, listing(by_key))  # the one rule, and it cleared what a changed key clears
+    assert listing(by_key) == sorted([layout.LOCK, layout.MANIFEST, layout.PROGRESS_DIR])
+    assert files(d) == files(fresh)
+
+    # an unreadable manifest: the stages are found on disk, named ones and stray progress included
+    d2 = dataset(tmp_path / "d2")
+    (d2 / layout.MANIFEST).write_text("{not json")
+    (d2 / layout.PROGRESS_DIR / "chunk_old").mkdir()
+    (d2 / layout.PROGRESS_DIR / "chunk_old" / "shard-00000.json").write_text("{}")
+    with pytest.raises(DatasetError, match="invalid JSON"):
+        run_ingest(src, d2, IngestConfig(max_episodes=2), engine=1)
+    run_ingest(src, d2, IngestConfig(max_episodes=2), overwrite=True, engine=1)
+    assert files(d2) == files(fresh)
+
+    # a user's file in the directory: --overwrite is refused and deletes nothing, chunk_n1 included
+    d3 = dataset(tmp_path / "d3")
+    (d3 / "notes.txt").write_text("mine")
+    before = files(d3)
+    with pytest.raises(DatasetError, match=r"--overwrite refused.*notes\.txt"):
+        run_ingest(src, d3, IngestConfig(max_episodes=2), overwrite=True, engine=1)
+    assert files(d3) == before

@@ -53,7 +53,7 @@ def run_pipeline(pl: Pipeline, out: Path, overwrite: bool = False, engine: Engin
             on_stage(stage, entry, entry["resumed_shards"])
 
     with writing(out, overwrite):  # one writer lock for every stage
-        result = BuildResult(ingest_stage(pl.source, out, pl.ingest, False, eng, on_stage))
+        result = BuildResult(ingest_stage(pl.source, out, pl.ingest, overwrite, eng, on_stage))
         done("chunk", run_chunk(out, pl.chunk, eng))
         if pl.ids is not None:
             done("ids", run_build_ids(out, pl.ids, eng))

@@ -32,7 +32,7 @@ from navida_data.stages.runner import Job, clear_stale, publish, run_jobs, stage
 from navida_data.storage import columns, layout, safefs
 from navida_data.storage.dataset_dir import writing
 from navida_data.storage.layout import DEFAULT_SHARD_EPISODES
-from navida_data.storage.manifest import load_manifest
+from navida_data.storage.manifest import load_manifest, new_manifest
 from navida_data.storage.model import IngestPlan, IngestShardRecord, Manifest, RejectRecord, StageEntry, TrajectoryRow
 from navida_data.storage.schemas import get_schema, image_structs, to_table
 from navida_data.storage.shards import (
@@ -360,20 +360,25 @@ def run_ingest(source: Source, root: Path, cfg: IngestConfig, overwrite: bool = 
     interrupted ingest of the same input and config.
 
     ``root`` must be new, empty or a dataset; the whole ingest holds the dataset's writer lock (see
-    :mod:`navida_data.storage.dataset_dir`). ``overwrite`` replaces what the dataset owns.
+    :mod:`navida_data.storage.dataset_dir`). ``overwrite`` replaces the dataset: every stage's outputs
+    go by the runner's one clearing rule (:func:`~navida_data.stages.runner.clear_stale`), once the
+    input is read and before anything is written; files that are not the dataset's refuse it.
     """
     with writing(root, overwrite):
-        return _ingest_locked(source, root, cfg, engine)
+        return _ingest_locked(source, root, cfg, engine, overwrite)
 
 
-def _ingest_locked(source: Source, root: Path, cfg: IngestConfig, engine: EngineLike) -> IngestResult:
+def _ingest_locked(source: Source, root: Path, cfg: IngestConfig, engine: EngineLike,
+                   overwrite: bool) -> IngestResult:
     eng = make_engine(engine)
     list_dirs = getattr(source, "list_frame_dirs", None)
     if list_dirs is not None:  # the planning pass's listings, on the engine's workers
         list_dirs(eng)
     identity = _identity(source, cfg)
     key = stage_key(identity)
-    m = load_manifest(root, required=False)
+    m = new_manifest() if overwrite else load_manifest(root, required=False)
+    if overwrite:  # the one clearing rule, the stage replaced: every stage goes (the old manifest may be unreadable)
+        clear_stale(root, m, "ingest", key, replace=True)
     extends = _check_same_input(root, m, identity, key)
     clear_stale(root, m, "ingest", key, keep_own=extends)
     remove_stale_tmp(root, layout.STAGE_TABLES["ingest"])

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from collections.abc import Callable, Mapping, Sequence
 from contextlib import closing
 from dataclasses import asdict, dataclass, is_dataclass
@@ -141,41 +142,69 @@ def run_jobs(jobs: Sequence[Job], engine: Engine, desc: str, known: Mapping[int,
     return records, len(jobs) - len(todo)
 
 
-def clear_stage(root: Path, stage: str, stages: Mapping[str, StageEntry] | None = None) -> None:
-    """Remove a stage's outputs and progress, and those of every stage downstream of it (named
-    stages of the manifest's ``stages`` included)."""
-    for s in (stage, *layout.downstream(stage, stages or {})):
-        _remove_outputs(root, s)
-
-
 def _remove_outputs(root: Path, stage: str) -> None:
-    for t in layout.stage_tables(stage):
-        safefs.remove_tree(root / t)
+    """A stage's tables, its progress folder and its top-level files (:data:`~layout.STAGE_FILES`);
+    nothing of another name: a stage found only on disk may be any name in ``_progress``."""
+    if layout.is_stage(stage):
+        for t in layout.stage_tables(stage):
+            safefs.remove_tree(root / t)
+        for f in layout.STAGE_FILES.get(stage, ()):
+            safefs.unlink(root / f)
     safefs.remove_tree(root / layout.PROGRESS_DIR / stage)
 
 
-def clear_stale(root: Path, m: Manifest, stage: str, key: str, keep_own: bool = False) -> bool:
+def stages_on_disk(root: Path) -> list[str]:
+    """The stages with outputs in ``root`` whether or not the manifest records them (it may be
+    unreadable): the stage of every table folder, named ones included, and every entry of
+    ``_progress`` (sorted)."""
+    found = set()
+    for e in _entries(root):
+        if e.name in layout.TABLES or layout.NAMED_TABLE_RE.match(e.name):
+            found.add(layout.table_stage(e.name))
+    found.update(e.name for e in _entries(root / layout.PROGRESS_DIR))
+    return sorted(found)
+
+
+def _entries(d: Path) -> list[os.DirEntry[str]]:
+    try:
+        return list(os.scandir(d))
+    except OSError:  # absent, or not a folder
+        return []
+
+
+def clear_stale(root: Path, m: Manifest, stage: str, key: str, keep_own: bool = False,
+                replace: bool = False) -> bool:
     """The one clearing rule, before a stage runs with ``key``: when the stage's recorded key is
-    another, the stage and everything downstream of it (named stages included) lose their files,
-    progress records and manifest entries; else only the downstream stages recorded as built on
-    another key of it do. ``keep_own``: the stage keeps its own outputs even under another key (a
-    mixture extended with inputs: its shards are checked one by one against their inputs' keys),
-    and the downstream stages built on its other key lose only their manifest entries: their
-    shards stay for their next run, which keeps those whose own upstream shards are unchanged
-    (:func:`shard_key`). Returns whether anything was cleared (the manifest is then saved; the
-    dataset card is written once, by :func:`publish` when the stage ends)."""
+    another, or ``replace`` (``--overwrite``: the stage is stale whatever it records), the stage and
+    everything downstream of it (named stages included) lose their files, progress records and
+    manifest entries; else only the downstream stages recorded as built on another key of it do.
+    ``replace`` is ingest's, on which every stage is built: the stages found on disk only
+    (:func:`stages_on_disk`) go too, and ``m`` is the dataset's new manifest (the old one may be
+    unreadable), saved whatever was cleared. ``keep_own``: the stage keeps its own outputs even
+    under another key (a mixture extended with inputs: its shards are checked one by one against
+    their inputs' keys), and the downstream stages built on its other key lose only their manifest
+    entries: their shards stay for their next run, which keeps those whose own upstream shards are
+    unchanged (:func:`shard_key`). Returns whether anything was cleared (the manifest is then saved;
+    the dataset card is written once, by :func:`publish` when the stage ends)."""
+    if replace and (stage != "ingest" or keep_own):
+        raise ValueError("only ingest is replaced, and then keeps nothing of its own")
     stages = m["stages"]
     old = stages.get(stage)
-    if old is not None and old.get("key") != key and not keep_own:
+    if replace or (old is not None and old.get("key") != key and not keep_own):
         gone: tuple[str, ...] = (stage, *layout.downstream(stage, stages))
     else:
         gone = tuple(s for s in layout.downstream(stage, stages)
                      if s in stages and (stages[s].get("upstream") or {}).get(stage) != key)
+    if replace:
+        safefs.check_owned_entries(root)  # no link is followed (checked when the lock was taken, too)
+        gone += tuple(s for s in stages_on_disk(root) if s not in gone)
+        if not (root / layout.PROGRESS_DIR).is_dir():
+            safefs.remove_tree(root / layout.PROGRESS_DIR)  # a file under the folder's name
     for s in gone:
         if not keep_own:
             _remove_outputs(root, s)
         stages.pop(s, None)
-    if gone:
+    if gone or replace:
         save_manifest(root, m)  # the card is written once, when the stage ends
     return bool(gone)
 

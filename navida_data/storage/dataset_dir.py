@@ -9,8 +9,11 @@ Rules (the README's "Safety" section states them for users):
 * A non-empty directory that is not a dataset is refused, with or without ``--overwrite``: the
   files in it are the user's.
 * ``--overwrite`` removes only what a dataset owns (:data:`navida_data.storage.layout.OWNED`: its tables,
-  manifest, card, rejects, progress records, lock and their temporary files), and refuses, naming
-  the directory and the entries, when the directory holds anything else.
+  manifest, card, rejects, progress records and their temporary files; never the lock), and refuses,
+  naming the directory and the entries, when the directory holds anything else. This module checks
+  and locks; the removal is ingest's, by the stage runner's one clearing rule
+  (:func:`navida_data.stages.runner.clear_stale` with the ingest replaced: every stage, whether the
+  manifest records it or only its files are on disk, and the card and rejects).
 * Every command that writes holds one exclusive ``fcntl.flock`` lock on ``DIR/.navida-data.lock``
   for its whole run. The kernel releases it when the process exits, however it exits (a SIGKILL
   leaves no stale lock). A second writer fails at once, naming the holder's pid and command.
@@ -106,18 +109,6 @@ def check_out_dir(root: Path, overwrite: bool = False) -> None:
                            f"{', also with --overwrite' if overwrite else ''}: choose a new or empty directory")
 
 
-def remove_owned(root: Path) -> None:
-    """Delete what the dataset at ``root`` owns (never the lock: the caller holds it)."""
-    safefs.check_owned_entries(root)
-    for p in root.iterdir():
-        if not layout.is_owned(p.name) or p.name == layout.LOCK:
-            continue
-        if p.is_dir() and not p.is_symlink():
-            safefs.remove_tree(p)
-        else:
-            safefs.unlink(p)
-
-
 def remove_stale_tmp_all(root: Path) -> int:
     """Delete every temporary file a navida-data writer can leave in ``root``; returns how many."""
     n = 0
@@ -191,16 +182,15 @@ def dataset_lock(root: Path) -> Iterator[None]:
 
 @contextmanager
 def writing(root: Path, overwrite: bool = False) -> Iterator[None]:
-    """Check, lock and claim ``root`` for a command that writes it; ``overwrite`` first removes what
-    the dataset owns. Everything the command writes happens inside this context."""
+    """Check, lock and claim ``root`` for a command that writes it; ``overwrite`` accepts a dataset
+    of another input or a damaged manifest (whose stages the ingest then clears, see the module
+    doc). Everything the command writes happens inside this context."""
     from navida_data.storage.manifest import new_manifest
     from navida_data.storage.shards import write_json_atomic
 
     check_out_dir(root, overwrite)
     with dataset_lock(root):
         check_out_dir(root, overwrite)  # again under the lock: another writer may have just claimed it
-        if overwrite:
-            remove_owned(root)
         if not is_dataset(root):
             write_json_atomic(root / layout.MANIFEST, new_manifest())
         yield

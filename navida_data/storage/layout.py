@@ -21,6 +21,9 @@ TABLES = ("trajectories", "frames", "chunks", "ids", "vln")
 STAGES = ("ingest", "chunk", "ids", "vln")
 STAGE_TABLES = {"ingest": ("trajectories", "frames"), "chunk": ("chunks",), "ids": ("ids",), "vln": ("vln",)}
 DOWNSTREAM = {"ingest": ("chunk", "ids", "vln"), "chunk": ("ids", "vln"), "ids": (), "vln": ()}
+STAGE_FILES = {"ingest": (REJECTS, CARD)}
+"""Top-level files that go with a stage's outputs when the stage is cleared: ingest's rejects, and
+the card, which describes the ingest's dataset (every stage writes it anew when it ends)."""
 
 
 NAME_RE = re.compile(r"^[a-z0-9][a-z0-9_]*$")
@@ -42,6 +45,19 @@ def stage_tables(stage: str) -> tuple[str, ...]:
     if stage.startswith("chunk_"):
         return (f"chunks_{stage[len('chunk_'):]}",)
     return (stage,)
+
+
+def is_stage(name: str) -> bool:
+    """Whether ``name`` is a stage navida-data writes (a fixed one or a named one)."""
+    return name in STAGES or NAMED_TABLE_RE.match(stage_tables(name)[0]) is not None
+
+
+def table_stage(table: str) -> str:
+    """The stage that writes ``table`` (the inverse of :func:`stage_tables`)."""
+    for stage, tables in STAGE_TABLES.items():
+        if table in tables:
+            return stage
+    return f"chunk_{table[len('chunks_'):]}" if table.startswith("chunks_") else table
 
 
 def downstream(stage: str, stages: Mapping[str, Mapping[str, object]]) -> tuple[str, ...]:

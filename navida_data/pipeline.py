@@ -14,11 +14,15 @@ what was expected, e.g. ``p.toml [ingest.shards] max_bytes: expected an integer 
 
 Adding a key:
 
-* to a stage or the shard sizes: add the field to its config dataclass (``HPACConfig``,
-  ``IDSConfig``, ``VLNConfig``, ``WriterConfig``, ...) AND to the section's model below, with its
-  type and constraints (``PosInt``, ``Field(ge=..., le=...)``). Keys map by name; a key left out of
-  the file keeps the dataclass default (models carry no defaults of their own: ``None`` means
-  unset). ``tests/test_pipeline.py`` fails when a dataclass field has no key.
+* to a stage: add the field to its config dataclass (``HPACConfig``, ``IDSConfig``, ``VLNConfig``)
+  AND to the section's model below, with its type and constraints (``PosInt``,
+  ``Field(ge=..., le=...)``). Keys map by name; a key left out of the file keeps the dataclass
+  default (models carry no defaults of their own: ``None`` means unset). ``tests/test_pipeline.py``
+  fails when a dataclass field has no key.
+* to ingest or the shard sizes: add the field to ``IngestConfig`` or ``WriterConfig`` with
+  :func:`~navida_data.core.options.option` (``table="shards"`` for ``[ingest.shards]``, ``flags``
+  for its ``ingest`` option): ``[ingest]``'s keys here (:data:`INGEST_FIELDS`) and every ``ingest``
+  subcommand's option come from it.
 * to ``[engine]``: add it to :class:`EngineSection` and read it in :func:`load_pipeline`.
 * to a source: add the field to its config dataclass with :func:`~navida_data.sources.options.option`
   (help, bounds, ``path="file"`` / ``"dir"`` for an input path checked to exist): the source's
@@ -42,11 +46,10 @@ from navida_data.engine import EngineConfig
 from navida_data.errors import ConfigError
 from navida_data.sources import registry
 from navida_data.sources.base import Source
-from navida_data.sources.options import check_paths, section_fields
+from navida_data.sources.options import check_paths, make_config, section_fields
 from navida_data.stages.ids import IDSConfig
 from navida_data.stages.ingest import IngestConfig
 from navida_data.stages.vln import VLNConfig
-from navida_data.storage.shards import WriterConfig
 
 
 @dataclass(frozen=True)
@@ -79,22 +82,20 @@ class Section(BaseModel):
         return {k: getattr(self, k) for k in self.model_fields_set}
 
 
-class ShardsSection(Section):
-    """``[ingest.shards]``: ``max_episodes`` (IngestConfig) and the WriterConfig sizes."""
+INGEST_FIELDS = section_fields(IngestConfig, Section)
+"""The keys of ``[ingest]`` that are ingest's, not the source's (``strict``, ``max_reject_fraction``
+and the ``[ingest.shards]`` table): derived from :class:`IngestConfig`'s options, the shard writer's
+sizes (:class:`WriterConfig`) among them."""
 
-    max_episodes: PosInt | None = None
-    max_rows: PosInt | None = None
-    max_bytes: PosInt | None = None
-    row_group_bytes: PosInt | None = None
+ShardsSection: type[Section] = INGEST_FIELDS["shards"][0].__args__[0]
+"""``[ingest.shards]``: ``max_episodes`` (IngestConfig) and the WriterConfig sizes."""
 
 
 class IngestSection(Section):
-    """Keys every ``[ingest]`` has, whatever the source."""
+    """Keys every ``[ingest]`` has, whatever the source: ``source`` and ingest's own
+    (:data:`INGEST_FIELDS`, added by :func:`source_section`)."""
 
     source: str
-    strict: bool | None = None
-    max_reject_fraction: Fraction | None = None
-    shards: ShardsSection | None = None
 
 
 @cache
@@ -102,8 +103,8 @@ def source_section(kind: str) -> type[IngestSection]:
     """The model of ``[ingest]`` for source ``kind``: the keys every ``[ingest]`` has, and the
     source's options, derived from its config dataclass (:mod:`navida_data.sources.options`)."""
     cls = registry.config_class(kind)
-    model = create_model(f"{cls.__name__}Section", __base__=IngestSection,
-                         source=(Literal[kind], ...), **section_fields(cls))  # type: ignore[call-overload]
+    model = create_model(f"{cls.__name__}Section", __base__=IngestSection, source=(Literal[kind], ...),
+                         **INGEST_FIELDS, **section_fields(cls))  # type: ignore[call-overload]
     return model  # type: ignore[no-any-return]
 
 
@@ -139,12 +140,8 @@ class EngineSection(Section):
     address: Annotated[str, Field(min_length=1)] | None = None
 
 
-class MixtureIngest(Section):
-    """``[ingest]`` of a pipeline with ``[[inputs]]``: the keys every input shares (no source)."""
-
-    strict: bool | None = None
-    max_reject_fraction: Fraction | None = None
-    shards: ShardsSection | None = None
+MixtureIngest: type[Section] = create_model("MixtureIngest", __base__=Section, **INGEST_FIELDS)  # type: ignore[call-overload]
+"""``[ingest]`` of a pipeline with ``[[inputs]]``: the keys every input shares (no source)."""
 
 
 SECTIONS: dict[str, type[Section] | None] = {
@@ -243,7 +240,7 @@ def _ingest(doc: Any, path: Path, section: str = "ingest") -> IngestSection:
     return sec
 
 
-SHARED_INGEST_KEYS = frozenset(IngestSection.model_fields) - {"source"}
+SHARED_INGEST_KEYS = frozenset(INGEST_FIELDS)
 """Keys of ``[ingest]`` that are not the source's: with ``[[inputs]]`` they stay in ``[ingest]``."""
 
 
@@ -251,6 +248,15 @@ def _source_spec(sec: IngestSection) -> dict[str, Any]:
     """The source's options of a validated ``[ingest]`` (or ``[[inputs]]``) table: all but the
     shared keys and ``source``."""
     return {k: v for k, v in sec.given().items() if k not in SHARED_INGEST_KEYS and k != "source"}
+
+
+def _ingest_values(sec: Section) -> dict[str, Any]:
+    """Ingest's option values by key from a validated ``[ingest]``: its own keys and its tables' keys."""
+    out: dict[str, Any] = {}
+    for k, v in sec.given().items():
+        if k in SHARED_INGEST_KEYS:
+            out.update(v.given() if isinstance(v, Section) else {k: v})
+    return out
 
 
 def _inputs(docs: Any, path: Path) -> Source:
@@ -311,13 +317,7 @@ def load_pipeline(path: Path) -> Pipeline:
         if model is not None and name in doc:
             secs[name] = _validate(model, doc[name], path, name)
     engine = _build(EngineConfig, secs.get("engine"), path, "engine")
-    shards_sec: ShardsSection | None = getattr(ing, "shards", None)
-    shards = shards_sec.given() if shards_sec is not None else {}
-    max_episodes = shards.pop("max_episodes", None)
-    writer = _build(WriterConfig, None, path, "ingest.shards", **shards)
-    icfg = {k: v for k, v in ing.given().items() if k in ("strict", "max_reject_fraction")}
-    ingest = _build(IngestConfig, None, path, "ingest", writer=writer, **icfg,
-                    **({"max_episodes": max_episodes} if max_episodes is not None else {}))
+    ingest = make_config(IngestConfig, _ingest_values(ing), where=f"{path} [ingest]")
     if mixture:
         source = _inputs(doc["inputs"], path)
     else:

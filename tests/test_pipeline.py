@@ -120,9 +120,10 @@ def test_every_config_field_has_a_pipeline_key():
     from navida_data import pipeline as pl
     from navida_data.sources import registry
     from navida_data.sources.options import specs
+    from navida_data.storage.shards import WriterConfig
 
     pairs = [(pl.HPACConfig, pl.ChunkSection), (pl.IDSConfig, pl.IDSSection), (pl.VLNConfig, pl.VLNSection),
-             (pl.WriterConfig, pl.ShardsSection), (pl.EngineConfig, pl.EngineSection)]
+             (WriterConfig, pl.ShardsSection), (pl.EngineConfig, pl.EngineSection)]
     for cls, model in pairs:
         missing = {f.name for f in fields(cls)} - set(model.model_fields)
         assert not missing, f"{cls.__name__} fields {missing} have no key in pipeline.{model.__name__}"
@@ -131,8 +132,14 @@ def test_every_config_field_has_a_pipeline_key():
         keys = {s.key for s in specs(cls)}
         assert {f.name for f in fields(cls)} <= {s.group or s.name for s in specs(cls)}, kind  # every field an option
         assert keys <= set(pl.source_section(kind).model_fields), kind
-    ingest_keys = set(pl.IngestSection.model_fields) | {"max_episodes", "writer", "workers"}  # shards, [engine]
-    assert {f.name for f in fields(pl.IngestConfig)} <= ingest_keys
+    for cls in (pl.IngestConfig, WriterConfig):  # ingest's own options, the shard sizes among them
+        assert {f.name for f in fields(cls)} <= {s.group or s.name for s in specs(cls)}, cls
+    own = specs(pl.IngestConfig)
+    assert {s.key for s in own if not s.opt.table} | {"shards"} == set(pl.INGEST_FIELDS)
+    assert {s.key for s in own if s.opt.table == "shards"} == set(pl.ShardsSection.model_fields)
+    for kind in registry.SOURCES:
+        assert set(pl.INGEST_FIELDS) <= set(pl.source_section(kind).model_fields), kind
+    assert set(pl.INGEST_FIELDS) == set(pl.MixtureIngest.model_fields)
 
 
 def test_build_validates_before_any_work(tmp_path):

@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from navida_data.errors import ConfigError
 from navida_data.pipeline import load_pipeline
 from navida_data.sources import registry
 from navida_data.sources.options import Spec, specs, unwrap
@@ -128,6 +129,44 @@ def test_every_source_option_is_settable_from_the_cli_and_the_pipeline(kind, inp
         p.write_text("[ingest]\n" + f'source = "{kind}"\n' + "".join(f"{k} = {_toml(v)}\n" for k, v in toml.items())
                      + "[chunk]\n")
         assert _value_of(load_pipeline(p).source.cfg, s) == want, (kind, s.key, "pipeline")
+
+
+def test_every_ingest_option_is_settable_from_the_cli_and_the_pipeline(inputs, tmp_path, monkeypatch):
+    """Ingest's own options (IngestConfig, its WriterConfig shard sizes among them) are declared once
+    and settable from every ``ingest`` subcommand and from ``[ingest]`` / ``[ingest.shards]``."""
+    from dataclasses import fields
+
+    from navida_data.stages.ingest import IngestConfig
+    from navida_data.storage.shards import WriterConfig
+
+    own = specs(IngestConfig)
+    assert {f.name for f in fields(IngestConfig)} == {s.group or s.name for s in own}
+    assert {f.name for f in fields(WriterConfig)} == {s.name for s in own if s.group == "writer"}
+    p = inputs / "ingest.toml"
+    for s in own:
+        want, cli_text, toml_value = other_value(s, inputs)
+        assert want != s.default, s.key
+        flag = s.opt.flags[0] if s.opt.flags else "--" + s.key.replace("_", "-")
+        _, icfg = _cli_config(monkeypatch, tmp_path, "synthetic", [flag] if cli_text is None else [flag, cli_text])
+        assert _value_of(icfg, s) == want, (s.key, "cli")
+        table = f"[ingest.{s.opt.table}]\n" if s.opt.table else ""
+        p.write_text(f'[ingest]\nsource = "synthetic"\n{table}{s.key} = {_toml(toml_value)}\n[chunk]\n')
+        assert _value_of(load_pipeline(p).ingest, s) == want, (s.key, "pipeline")
+    flags = {s.opt.flags[0] if s.opt.flags else "--" + s.key.replace("_", "-") for s in own}
+    assert {"--shard-episodes", "--shard-rows", "--shard-bytes", "--shard-row-group-bytes", "--strict",
+            "--max-reject-fraction"} == flags
+
+
+def test_a_bad_shard_size_is_one_line_naming_it(inputs, tmp_path, capsys):
+    from tests.test_safety import one_line_error, run_cli
+
+    line = one_line_error(*run_cli(capsys, "ingest", "synthetic", "--episodes", 1, "--shard-rows", 0,
+                                   "--out", tmp_path / "o"))
+    assert "max_rows is 0" in line and not (tmp_path / "o").exists()
+    p = inputs / "bad.toml"
+    p.write_text('[ingest]\nsource = "synthetic"\n[ingest.shards]\nmax_bytes = -1\n[chunk]\n')
+    with pytest.raises(ConfigError, match=r"\[ingest.shards\] max_bytes: expected an integer >= 1, got -1"):
+        load_pipeline(p)
 
 
 def test_negation_flags_and_the_shared_ingest_options(inputs, tmp_path, monkeypatch):

@@ -3,10 +3,13 @@
 A subcommand's own options are its source's, declared once on the source's config dataclass
 (:mod:`navida_data.sources.options`; the image checks ``--max-pixels`` / ``--verify-images`` of the
 sources with image files among them) and turned into typer options by :func:`command`, which builds
-the source by keyword through :mod:`navida_data.sources.registry`. The options every subcommand
-shares (``--out``, ``--workers``, ``--shard-episodes``, ``--strict``, ``--max-reject-fraction``,
-``--overwrite``) are declared once in :data:`COMMON`; the subcommand receives them as one
-:class:`Common`.
+the source by keyword through :mod:`navida_data.sources.registry`. Ingest's own options, which
+every subcommand has (``--strict``, ``--max-reject-fraction``, ``--shard-episodes``, ``--shard-rows``,
+``--shard-bytes``, ``--shard-row-group-bytes``), are derived the same way from
+:class:`~navida_data.stages.ingest.IngestConfig` (and its :class:`~navida_data.storage.shards.WriterConfig`),
+declared once there for the pipeline file too. The others every subcommand shares (``--out``,
+``--workers``, ``--engine``, ``--overwrite``, ``--json``) are declared in :data:`COMMON`; the
+subcommand receives them as one :class:`Common`.
 
 ``ingest NAME`` imports source NAME's module only (and ``ingest --help`` none): :func:`lazy_app` lists the
 subcommands from :data:`SUBCOMMANDS` and builds one when it runs; ``app`` has them all built.
@@ -24,19 +27,9 @@ from typing import TYPE_CHECKING, Any
 import typer
 
 from navida_data.cli.help import Command, LazyGroup, Loader, typer_command
-from navida_data.cli.options import (
-    EngineName,
-    JsonOut,
-    MaxEpisodes,
-    MaxRejectFraction,
-    OutDir,
-    Overwrite,
-    Strict,
-    Workers,
-)
+from navida_data.cli.options import EngineName, JsonOut, OutDir, Overwrite, Workers
 from navida_data.sources import registry
-from navida_data.sources.options import cli_parameters, cli_values
-from navida_data.storage.layout import DEFAULT_SHARD_EPISODES
+from navida_data.sources.options import cli_parameters, cli_values, make_config
 from navida_data.words import plural
 
 if TYPE_CHECKING:
@@ -54,32 +47,22 @@ class Common:
     out: Path
     workers: int = 0
     engine: str = "local"
-    shard_episodes: int = DEFAULT_SHARD_EPISODES
-    strict: bool = False
-    max_reject_fraction: float = 0.01
     overwrite: bool = False
     json: bool = False
     summary: dict[str, Any] = field(default_factory=dict, compare=False)
     """Filled by :meth:`run` with the ingest's ``--json`` summary."""
 
-    def ingest_config(self) -> IngestConfig:
-        from navida_data.stages.ingest import IngestConfig
-
-        return IngestConfig(max_episodes=self.shard_episodes, strict=self.strict,
-                            max_reject_fraction=self.max_reject_fraction)
-
-    def run(self, source: Source) -> IngestResult | None:
+    def run(self, source: Source, cfg: IngestConfig) -> IngestResult | None:
         from navida_data.engine import EngineConfig
 
-        return run_and_report(source, self.out, self.ingest_config(), self.overwrite,
-                              EngineConfig(self.engine, self.workers), self.summary)
+        return run_and_report(source, self.out, cfg, self.overwrite, EngineConfig(self.engine, self.workers),
+                              self.summary)
 
 
 COMMON: dict[str, Any] = {
-    "out": OutDir, "workers": Workers, "engine": EngineName, "shard_episodes": MaxEpisodes, "strict": Strict,
-    "max_reject_fraction": MaxRejectFraction, "overwrite": Overwrite, "json": JsonOut,
+    "out": OutDir, "workers": Workers, "engine": EngineName, "overwrite": Overwrite, "json": JsonOut,
 }
-"""Annotation of each shared option (the defaults are :class:`Common`'s)."""
+"""Annotation of each shared option that is not ingest's config (the defaults are :class:`Common`'s)."""
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "synthetic": ("Render episodes in the embedded synthetic world (procedural floor plans, raycast RGB).",
@@ -103,10 +86,12 @@ dataclass, :mod:`navida_data.sources.options`) and :data:`COMMON`."""
 def function(kind: str) -> Callable[..., None]:
     """The function of ``ingest KIND``: its source's options (from the config dataclass) and the shared ones
     as parameters; it builds the source by keyword through the registry and runs the ingest."""
+    from navida_data.stages.ingest import IngestConfig
+
     cls = registry.config_class(kind)
     defaults = {f.name: f.default for f in fields(Common)}
-    own = cli_parameters(cls)
-    clash = {p.name for p in own} & set(COMMON)
+    own, ingest = cli_parameters(cls), cli_parameters(IngestConfig)
+    clash = {p.name for p in own} & (set(COMMON) | {p.name for p in ingest})
     assert not clash, f"ingest {kind}: {clash} are shared options"
     shared = [inspect.Parameter(n, inspect.Parameter.KEYWORD_ONLY, annotation=COMMON[n],
                                 default=inspect.Parameter.empty if n == "out" else defaults[n]) for n in COMMON]
@@ -118,13 +103,14 @@ def function(kind: str) -> Callable[..., None]:
 
         common = Common(**{n: kw.pop(n) for n in COMMON})
         with json_summary(common.json, common.summary):
+            cfg = make_config(IngestConfig, cli_values(IngestConfig, kw))
             src = registry.make(kind, cli_values(cls, kw))
             plans = getattr(src, "log_plans", None)
             if plans is not None:  # robot logs: the topics and clock each log is read with, before the work
                 print_plans(plans())
-            common.run(src)
+            common.run(src, cfg)
 
-    params = required + shared[:1] + optional + shared[1:]
+    params = required + shared[:1] + optional + shared[1:3] + ingest + shared[3:]
     wrapper.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]
     wrapper.__annotations__ = {p.name: p.annotation for p in params}
     wrapper.__doc__ = SUBCOMMANDS[kind][0]

@@ -17,9 +17,5 @@ Seed = Annotated[int, typer.Option("--seed", help="Seed; the same seed gives byt
 EmbedImages = Annotated[bool, typer.Option("--embed-images", help="Embed the images (Hugging Face Image) "
                                            "instead of (episode_id, step) references.")]
 Overwrite = Annotated[bool, typer.Option("--overwrite", help="Replace a dataset already in --out.")]
-Strict = Annotated[bool, typer.Option("--strict", help="Fail at the first bad episode.")]
-MaxRejectFraction = Annotated[float, typer.Option("--max-reject-fraction",
-                                                  help="Fail when more than this fraction of episodes is rejected.")]
-MaxEpisodes = Annotated[int, typer.Option("--shard-episodes", help="Episodes per shard at most.")]
 JsonOut = Annotated[bool, typer.Option("--json", help="Print the summary as one JSON object on stdout (counts, "
                                       "output paths, seconds) for scripts; the tables go to stderr.")]

@@ -1,55 +1,30 @@
-"""Source options, each declared once: a field of its source's config dataclass made with
-:func:`option` (its help, bounds, CLI spelling; choices are a ``StrEnum``).
+"""Options, each declared once: a field of a config dataclass made with :func:`option`
+(:mod:`navida_data.core.options`: its help, bounds, CLI spelling; choices are a ``StrEnum``): every
+source's config, and ingest's own (:class:`~navida_data.stages.ingest.IngestConfig` with the shard
+writer's sizes, :class:`~navida_data.storage.shards.WriterConfig`).
 
-From those fields come the pipeline's strict model of the source's ``[ingest]`` table
-(:func:`section_fields`, used by :mod:`navida_data.pipeline`), the ``ingest`` subcommand's options
-(:func:`cli_parameters`, used by :mod:`navida_data.cli.ingest`), and the config itself from either's
-values, by keyword (:func:`make_config`). A nested config whose fields are options of the source
-itself (the image checks, :class:`~navida_data.sources.frames.FrameCheck`) is an ``option(group=True)``.
+From those fields come the pipeline's strict model of the ``[ingest]`` table (:func:`section_fields`,
+used by :mod:`navida_data.pipeline`; an option with a ``table`` is in that sub-table, ``[ingest.shards]``),
+the ``ingest`` subcommand's options (:func:`cli_parameters`, used by :mod:`navida_data.cli.ingest`),
+and the config itself from either's values, by keyword (:func:`make_config`). A nested config whose
+fields are options of the config itself (the image checks, :class:`~navida_data.sources.frames.FrameCheck`;
+the shard sizes) is an ``option(group=True)``.
 """
 
 from __future__ import annotations
 
 import inspect
 import types
-from dataclasses import MISSING, Field, dataclass, field, fields, replace
+from dataclasses import MISSING, Field, dataclass, fields, replace
 from enum import Enum
 from pathlib import Path
 from typing import Annotated, Any, Union, get_args, get_origin, get_type_hints
 
+from navida_data.core.options import Opt, option
 from navida_data.errors import ConfigError
 
-
-@dataclass(frozen=True)
-class Opt:
-    """How one config field is set. ``key``: the pipeline key and CLI name when not the field's
-    name; ``flags``: the CLI spellings (default ``--key-with-dashes``); ``argument``: a CLI argument
-    rather than an option; ``path``: ``file`` or ``dir`` for an input path that the pipeline checks
-    (every ``Path`` is relative to the pipeline file); ``ge`` .. ``lt``: numeric bounds;
-    ``min_length``: of a string, or of each string of a list; ``min_items``: of a list; ``sep``: the
-    CLI gives a tuple as one string split at it; ``negation``: a CLI flag that sets the option to
-    ``False`` (the pipeline then takes true or false too); ``group``: a nested config."""
-
-    help: str = ""
-    key: str = ""
-    flags: tuple[str, ...] = ()
-    argument: bool = False
-    path: str = ""
-    ge: float | None = None
-    gt: float | None = None
-    le: float | None = None
-    lt: float | None = None
-    min_length: int | None = None
-    min_items: int | None = None
-    sep: str = ","
-    negation: str = ""
-    negation_help: str = ""
-    group: bool = False
-
-
-def option(default: Any = MISSING, *, default_factory: Any = MISSING, **opt: Any) -> Any:
-    """A dataclass field that is a source option (see :class:`Opt` for ``opt``)."""
-    return field(default=default, default_factory=default_factory, metadata={"option": Opt(**opt)})
+__all__ = ["Opt", "Spec", "check_paths", "cli_parameters", "cli_values", "make_config", "option", "section_fields",
+           "specs"]
 
 
 @dataclass(frozen=True)
@@ -132,16 +107,28 @@ def _model_type(tp: Any, opt: Opt) -> Any:
     return tp
 
 
-def section_fields(cls: type) -> dict[str, tuple[Any, Any]]:
-    """The fields of the pydantic model of a source's ``[ingest]`` keys, for ``create_model``:
-    required options are required, the others ``None`` (unset: the config's default)."""
+def section_fields(cls: type, base: type | None = None) -> dict[str, tuple[Any, Any]]:
+    """The fields of the pydantic model of ``cls``'s keys in a pipeline section, for ``create_model``:
+    required options are required, the others ``None`` (unset: the config's default). The options
+    of a ``table`` are one field of that name, an optional model of theirs made on ``base`` (the
+    pipeline's strict table model)."""
     out: dict[str, tuple[Any, Any]] = {}
+    tables: dict[str, dict[str, tuple[Any, Any]]] = {}
     for s in specs(cls):
         tp, _ = unwrap(s.type)
         t = _model_type(tp, s.opt)
         if s.opt.negation:
             t = t | bool  # true: the default, false: off
-        out[s.key] = (t, ...) if s.required else (t | None, None)
+        field_ = (t, ...) if s.required else (t | None, None)
+        (tables.setdefault(s.opt.table, {}) if s.opt.table else out)[s.key] = field_
+    if tables:
+        from pydantic import create_model
+
+        if base is None:
+            raise TypeError(f"{cls.__name__}'s options of a table need a base model")
+        for name, keys in tables.items():
+            model = create_model(f"{cls.__name__}{name.title()}", __base__=base, **keys)  # type: ignore[call-overload]
+            out[name] = (model | None, None)
     return out
 
 

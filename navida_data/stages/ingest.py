@@ -17,12 +17,13 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import pyarrow as pa
 
+from navida_data.core.options import option
 from navida_data.engine import EngineLike, make_engine
 from navida_data.errors import ConfigError, DatasetError, InputError, NavidaError, TooManyRejects
 from navida_data.sources.base import Episode, Loaded, Source, TaskSize, input_position
@@ -61,13 +62,17 @@ PLAN_FILE = "plan.json"
 @dataclass(frozen=True)
 class IngestConfig:
     """strict: fail at the first bad episode; max_reject_fraction: fail when more episodes than
-    this are rejected; max_episodes and writer: shard sizes. Where the shard jobs run is not
-    part of the config: every stage takes an engine (see :func:`navida_data.engine.make_engine`)."""
+    this are rejected; max_episodes and writer: shard sizes. Each field is an option declared once
+    (:mod:`navida_data.core.options`): the pipeline's ``[ingest]`` / ``[ingest.shards]`` keys and the
+    ``ingest`` subcommands' options come from it. Where the shard jobs run is not part of the config:
+    every stage takes an engine (see :func:`navida_data.engine.make_engine`)."""
 
-    strict: bool = False
-    max_reject_fraction: float = 0.01
-    max_episodes: int = DEFAULT_SHARD_EPISODES
-    writer: WriterConfig = field(default_factory=WriterConfig)
+    strict: bool = option(False, help="Fail at the first bad episode.")
+    max_reject_fraction: float = option(0.01, ge=0.0, le=1.0,
+                                        help="Fail when more than this fraction of episodes is rejected.")
+    max_episodes: int = option(DEFAULT_SHARD_EPISODES, ge=1, table="shards", flags=("--shard-episodes",),
+                               help="Episodes per shard at most.")
+    writer: WriterConfig = option(default_factory=WriterConfig, group=True)
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.max_reject_fraction <= 1.0:

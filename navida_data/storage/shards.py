@@ -20,7 +20,8 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from navida_data.errors import DatasetError, SchemaError
+from navida_data.core.options import option
+from navida_data.errors import ConfigError, DatasetError, SchemaError
 from navida_data.storage import layout, safefs
 from navida_data.storage.model import FileEntry
 from navida_data.storage.schemas import check_schema, get_schema
@@ -30,15 +31,22 @@ IMAGE_COLUMNS = {"image", "images"}
 
 @dataclass(frozen=True)
 class WriterConfig:
-    """Shard sizes. max_rows / max_bytes roll a shard part over; row_group_bytes sizes row groups."""
+    """Shard sizes. max_rows / max_bytes roll a shard part over (and close an ingest shard where
+    the source knows its frames' count and sizes before loading them); row_group_bytes sizes row
+    groups. Options of ingest (``[ingest.shards]``, ``ingest --shard-rows`` ...)."""
 
-    max_rows: int = 1_000_000
-    max_bytes: int = 500 * 2**20
-    row_group_bytes: int = 100 * 2**20
+    max_rows: int = option(1_000_000, ge=1, table="shards", flags=("--shard-rows",),
+                           help="Frames per shard at most, where the source knows them before loading.")
+    max_bytes: int = option(500 * 2**20, ge=1, table="shards", flags=("--shard-bytes",),
+                            help="Bytes of frame files per shard at most, where the source knows their sizes "
+                                 "before loading.")
+    row_group_bytes: int = option(100 * 2**20, ge=1, table="shards", flags=("--shard-row-group-bytes",),
+                                  help="Bytes per Parquet row group of the frames files at most.")
 
     def __post_init__(self) -> None:
-        if self.max_rows < 1 or self.max_bytes < 1 or self.row_group_bytes < 1:
-            raise ValueError("shard sizes must be positive")
+        for name in ("max_rows", "max_bytes", "row_group_bytes"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"shard sizes must be positive: {name} is {getattr(self, name)!r}")
 
 
 @dataclass(frozen=True)

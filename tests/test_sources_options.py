@@ -105,7 +105,10 @@ def _cli_config(monkeypatch, tmp_path, kind, args):
 
 @pytest.mark.parametrize("kind", list(registry.SOURCES))
 def test_every_source_option_is_settable_from_the_cli_and_the_pipeline(kind, inputs, tmp_path, monkeypatch):
+    from dataclasses import fields
+
     cls = registry.config_class(kind)
+    assert {f.name for f in fields(cls)} == {s.group or s.name for s in specs(cls)}, kind  # every field an option
     req_cli, req_toml = _required(kind, cls, inputs)
     p = inputs / f"{kind}.toml"
     for s in specs(cls):

@@ -17,12 +17,13 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import pyarrow as pa
 
+from navida_data.core.options import option
 from navida_data.engine import EngineLike, make_engine
 from navida_data.errors import ConfigError, DatasetError, InputError, NavidaError, TooManyRejects
 from navida_data.sources.base import Episode, Loaded, Source, TaskSize, input_position
@@ -32,7 +33,7 @@ from navida_data.stages.runner import Job, clear_stale, publish, run_jobs, stage
 from navida_data.storage import columns, layout, safefs
 from navida_data.storage.dataset_dir import writing
 from navida_data.storage.layout import DEFAULT_SHARD_EPISODES
-from navida_data.storage.manifest import load_manifest
+from navida_data.storage.manifest import load_manifest, new_manifest
 from navida_data.storage.model import IngestPlan, IngestShardRecord, Manifest, RejectRecord, StageEntry, TrajectoryRow
 from navida_data.storage.schemas import get_schema, image_structs, to_table
 from navida_data.storage.shards import (
@@ -61,13 +62,17 @@ PLAN_FILE = "plan.json"
 @dataclass(frozen=True)
 class IngestConfig:
     """strict: fail at the first bad episode; max_reject_fraction: fail when more episodes than
-    this are rejected; max_episodes and writer: shard sizes. Where the shard jobs run is not
-    part of the config: every stage takes an engine (see :func:`navida_data.engine.make_engine`)."""
+    this are rejected; max_episodes and writer: shard sizes. Each field is an option declared once
+    (:mod:`navida_data.core.options`): the pipeline's ``[ingest]`` / ``[ingest.shards]`` keys and the
+    ``ingest`` subcommands' options come from it. Where the shard jobs run is not part of the config:
+    every stage takes an engine (see :func:`navida_data.engine.make_engine`)."""
 
-    strict: bool = False
-    max_reject_fraction: float = 0.01
-    max_episodes: int = DEFAULT_SHARD_EPISODES
-    writer: WriterConfig = field(default_factory=WriterConfig)
+    strict: bool = option(False, help="Fail at the first bad episode.")
+    max_reject_fraction: float = option(0.01, ge=0.0, le=1.0,
+                                        help="Fail when more than this fraction of episodes is rejected.")
+    max_episodes: int = option(DEFAULT_SHARD_EPISODES, ge=1, table="shards", flags=("--shard-episodes",),
+                               help="Episodes per shard at most.")
+    writer: WriterConfig = option(default_factory=WriterConfig, group=True)
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.max_reject_fraction <= 1.0:
@@ -360,20 +365,25 @@ def run_ingest(source: Source, root: Path, cfg: IngestConfig, overwrite: bool = 
     interrupted ingest of the same input and config.
 
     ``root`` must be new, empty or a dataset; the whole ingest holds the dataset's writer lock (see
-    :mod:`navida_data.storage.dataset_dir`). ``overwrite`` replaces what the dataset owns.
+    :mod:`navida_data.storage.dataset_dir`). ``overwrite`` replaces the dataset: every stage's outputs
+    go by the runner's one clearing rule (:func:`~navida_data.stages.runner.clear_stale`), once the
+    input is read and before anything is written; files that are not the dataset's refuse it.
     """
     with writing(root, overwrite):
-        return _ingest_locked(source, root, cfg, engine)
+        return _ingest_locked(source, root, cfg, engine, overwrite)
 
 
-def _ingest_locked(source: Source, root: Path, cfg: IngestConfig, engine: EngineLike) -> IngestResult:
+def _ingest_locked(source: Source, root: Path, cfg: IngestConfig, engine: EngineLike,
+                   overwrite: bool) -> IngestResult:
     eng = make_engine(engine)
     list_dirs = getattr(source, "list_frame_dirs", None)
     if list_dirs is not None:  # the planning pass's listings, on the engine's workers
         list_dirs(eng)
     identity = _identity(source, cfg)
     key = stage_key(identity)
-    m = load_manifest(root, required=False)
+    m = new_manifest() if overwrite else load_manifest(root, required=False)
+    if overwrite:  # the one clearing rule, the stage replaced: every stage goes (the old manifest may be unreadable)
+        clear_stale(root, m, "ingest", key, replace=True)
     extends = _check_same_input(root, m, identity, key)
     clear_stale(root, m, "ingest", key, keep_own=extends)
     remove_stale_tmp(root, layout.STAGE_TABLES["ingest"])

@@ -690,6 +690,23 @@ def test_a_failed_ray_map_leaves_no_unhandled_error(monkeypatch):
             ray.shutdown()
 
 
+def _state(pid: int) -> str:
+    """A process's state letter from /proc (Z: a zombie), or "gone"."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return "gone"
+
+
+def _kill_quietly(pid: int) -> None:
+    import signal
+
+    try:
+        os.kill(pid, signal.SIGKILL)
+    except OSError:
+        pass
+
+
 @pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="Linux only")
 def test_the_ray_reaper_stops_what_the_driver_started_before_ray_init_returned(tmp_path):
     """The mechanism behind item 6 without Ray: a process started after the reaper (as Ray's GCS,
@@ -717,18 +734,11 @@ def test_the_ray_reaper_stops_what_the_driver_started_before_ray_init_returned(t
         driver.send_signal(signal.SIGKILL)
         driver.wait()
         time.sleep(5)
-        try:
-            state = Path(f"/proc/{child}/stat").read_text().rsplit(")", 1)[1].split()[0]
-        except OSError:
-            state = "gone"
-        assert state in ("gone", "Z"), state
+        assert _state(child) in ("gone", "Z"), _state(child)
     finally:
         driver.kill()
         if child is not None:
-            try:
-                os.kill(child, signal.SIGKILL)
-            except OSError:
-                pass
+            _kill_quietly(child)
 
 
 @pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="Linux only")
@@ -768,18 +778,11 @@ def test_the_ray_reaper_stops_an_orphaned_descendant_that_does_not_show_the_mark
         driver.send_signal(signal.SIGKILL)
         driver.wait()
         time.sleep(5)
-        try:
-            state = Path(f"/proc/{agent}/stat").read_text().rsplit(")", 1)[1].split()[0]
-        except OSError:
-            state = "gone"
-        assert state in ("gone", "Z"), state
+        assert _state(agent) in ("gone", "Z"), _state(agent)
     finally:
         driver.kill()
         if agent is not None:
-            try:
-                os.kill(agent, signal.SIGKILL)
-            except OSError:
-                pass
+            _kill_quietly(agent)
 
 
 # --- also: arbitrary JSON in the manifest and every progress record, every command ------------------

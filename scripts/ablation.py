@@ -44,10 +44,13 @@ RESAMPLES = 10000
 HALF_WIDTH = 0.05          # conclusive when the SR interval excludes 0, or is narrower than +-5 points
 
 # --quick: a tiny build (24 episodes in 6 scenes, 8 of them val_unseen), 2 seeds, 30 steps, 4 eval episodes
-QUICK = {"seeds": 2, "steps": 30, "batch": 4, "eval_every": 10, "scarce": 6, "eval_episodes": 4, "holdout": 2,
-         "max_steps": 120}
+QUICK = {"seeds": 2, "variant_seeds": 2, "steps": 30, "batch": 4, "eval_every": 10, "scarce": 6, "eval_episodes": 4,
+         "holdout": 2, "max_steps": 120}
 QUICK_INGEST = {"episodes": 24, "episodes_per_scene": 4, "val_every": 3, "shards": {"max_episodes": 4}}
-FULL = {"seeds": 5, "steps": 300, "batch": 16, "eval_every": 50, "scarce": 100, "eval_episodes": 100,
+# the full ablation: 8 seeds for vln vs vln+ids (the seeds' spread, not the episodes', sets the width of the SR
+# interval: at 5 seeds it was +-6 points), 5 for each variant, every val_unseen episode of pipelines/nav.toml (120)
+FULL = {"seeds": 8, "variant_seeds": 5, "steps": 500, "batch": 16, "eval_every": 100, "scarce": 100,
+        "eval_episodes": 120,
         "holdout": 20, "max_steps": 500}
 
 
@@ -63,10 +66,12 @@ class Run:
         return f"{self.arm.replace('+', '_')}-{size}-s{self.seed}"
 
 
-def runs(seeds: int, scarce: int) -> list[Run]:
-    """Every run of the ablation, in the order they are started (the main comparison first)."""
+def runs(seeds: int, scarce: int, variant_seeds: int | None = None) -> list[Run]:
+    """Every run of the ablation, in the order they are started (the main comparison first): ``seeds`` seeds
+    of vln and vln+ids at both sizes, ``variant_seeds`` (default ``seeds``) of each variant at the scarce size."""
     out = [Run(size, arm, s) for size in (scarce, None) for s in range(seeds) for arm in ("vln", "vln+ids")]
-    out += [Run(scarce, arm, s) for s in range(seeds) for arm in ("vln+ids_noised", "vln+ids_mcq")]
+    out += [Run(scarce, arm, s) for s in range(seeds if variant_seeds is None else variant_seeds)
+            for arm in ("vln+ids_noised", "vln+ids_mcq")]
     return out
 
 
@@ -322,6 +327,7 @@ def write_doc(a: argparse.Namespace, todo: Sequence[Run], commit: str | None = N
         load=f"{min(loads):.1f}-{max(loads):.1f}", seeds=a.seeds, steps=a.steps, batch=a.batch,
         batch2=2 * a.batch, scarce=a.scarce, episodes=int(first["episodes"]), holdout=a.holdout,
         vln_seen=a.steps * a.batch, streams=a.streams, eval_every=a.eval_every, seeds_1=a.seeds - 1,
+        vseeds_1=a.variant_seeds - 1,
         max_steps=a.max_steps, table=table, diffs=diffs, cmd=" ".join(["python scripts/ablation.py",
                                                                           *getattr(a, "argv", sys.argv[1:])]))
     a.doc.parent.mkdir(parents=True, exist_ok=True)
@@ -333,7 +339,7 @@ def write_doc(a: argparse.Namespace, todo: Sequence[Run], commit: str | None = N
 
 PARTIAL = """
 > **Partial:** {done} of {total} runs have finished; the tables below cover only those (a difference
-> only the seeds where both arms finished), so they are not the ablation's answer yet. Missing: {missing}.
+> over only the seeds where both arms finished), so they are not the ablation's answer yet. Missing: {missing}.
 > The same command resumes the ablation (finished runs are not run again).
 """
 
@@ -363,7 +369,7 @@ in closed loop in the synthetic world's unseen scenes. It is written by `make ab
   triplets per step on top, so twice the samples in all and about twice the compute per step.
   Learning-rate warm-up then halving on plateaus of the validation loss (every {eval_every} steps); no
   early stopping (`--patience 0`), so each run takes its full budget; evaluation uses its best weights.
-- Seeds 0..{seeds_1} per arm and size (weights and batches).
+- Seeds 0..{seeds_1} for `vln` and `vln+ids` at each size, 0..{vseeds_1} for each variant (weights and batches).
 - Evaluation: `eval-nav --release-early-stop` on the first {episodes} `val_unseen` episodes (scenes never
   trained on), NaVIDA's evaluator rules (lenient reading, first 2 sub-actions executed, STOP after 25 steps
   with an unchanged distance to the goal or after 400 steps; {max_steps}-step limit), VLN-CE metrics (success
@@ -448,7 +454,7 @@ def setup(a: argparse.Namespace) -> None:
 
 def main(argv: Sequence[str] | None = None) -> None:
     a = parse(sys.argv[1:] if argv is None else argv)
-    todo = runs(a.seeds, a.scarce)
+    todo = runs(a.seeds, a.scarce, a.variant_seeds)
     a.out.mkdir(parents=True, exist_ok=True)
     failed = 0
     if not a.doc_only:

@@ -78,8 +78,9 @@ def setting(tmp_path):
     (ds / "manifest.json").write_text(json.dumps({"stages": {"ingest": {"counts": {"ingested": 1200}}}}))
     out = tmp_path / "abl"
     out.mkdir()
-    a = ab.parse(["--dataset", str(ds), "--out", str(out), "--doc", str(tmp_path / "ablation.md")])
-    todo = ab.runs(a.seeds, a.scarce)
+    a = ab.parse(["--dataset", str(ds), "--out", str(out), "--doc", str(tmp_path / "ablation.md"), "--seeds", "5",
+                  "--variant-seeds", "5", "--steps", "300", "--eval-every", "50", "--eval-episodes", "100"])
+    todo = ab.runs(a.seeds, a.scarce, a.variant_seeds)
     rng = np.random.default_rng(0)
     for r in todo:
         n = 40
@@ -163,4 +164,13 @@ def test_quick_pipeline_is_the_nav_pipeline_made_tiny(tmp_path):
         assert got[k] == want[k]
     a = ab.parse(["--quick", "--out", str(tmp_path)])
     assert (a.seeds, a.dataset, a.doc) == (2, tmp_path / "quick-shards", tmp_path / "ablation.md")
-    assert len(ab.runs(a.seeds, a.scarce)) == 12
+    assert len(ab.runs(a.seeds, a.scarce, a.variant_seeds)) == 12
+
+
+def test_the_full_ablation_runs_8_seeds_of_the_main_comparison_and_5_of_each_variant(tmp_path):
+    a = ab.parse(["--out", str(tmp_path)])
+    todo = ab.runs(a.seeds, a.scarce, a.variant_seeds)
+    assert (a.seeds, a.variant_seeds, a.eval_episodes) == (8, 5, 120)
+    count = {arm: sum(r.arm == arm for r in todo) for arm in ab.ARMS}
+    assert count == {"vln": 16, "vln+ids": 16, "vln+ids_noised": 5, "vln+ids_mcq": 5}
+    assert todo[:2] == [ab.Run(100, "vln", 0), ab.Run(100, "vln+ids", 0)]     # the main comparison first

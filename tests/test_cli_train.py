@@ -27,6 +27,9 @@ def test_train_then_evaluate(synth_val_dataset, tmp_path):
     assert r.exit_code == 0, r.output
     assert "loss (last 10 steps)" in r.output and ck.exists()
     assert (tmp_path / "ck.pt.curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"   # learning curves beside it
+    summary = json.loads((tmp_path / "ck.pt.train.json").read_text())                 # and a summary for scripts
+    assert summary["steps"] == 3 and summary["objective"] == "vln+ids" and summary["steps_per_s"] > 0
+    assert set(summary["share"]) == {"data", "step", "val"} and summary["curve"].endswith("ck.pt.curve.png")
     r = runner.invoke(app, ["eval-nav", str(ck), str(synth_val_dataset), "--split", "val_unseen",
                             "--max-episodes", "1", "--max-steps", "10", "--plots", str(tmp_path / "plots"),
                             "--baselines"])

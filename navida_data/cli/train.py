@@ -96,6 +96,12 @@ def train(
     rows["learning curves"] = str(draw_learning_curve(
         ck.losses, ck.val_losses, out.with_name(out.name + ".curve.png"), ck.best_step if ck.best else None,
         f"{out.name}: {cfg.objective.value}, {len(ck.episodes)} training episodes, batch {cfg.batch_size}"))
+    summary = {"objective": cfg.objective.value, "steps": ck.step, "best_step": ck.best_step if ck.best else None,
+               "best_val_loss": min(v for _, v in ck.val_losses) if ck.val_losses else None,
+               "stopped_early": ck.stopped_early, "lr_halvings": ck.decays, "train_seconds": ck.seconds,
+               "training_episodes": len(ck.episodes), "batch_size": cfg.batch_size, **t,
+               "curve": rows["learning curves"]}
+    write_bytes_atomic(out.with_name(out.name + ".train.json"), (json.dumps(summary, indent=1) + "\n").encode())
     console.print(kv_table(f"train → {out}", rows))
 
 

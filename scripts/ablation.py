@@ -41,17 +41,20 @@ ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "navida_data"]
 ARMS = ("vln", "vln+ids", "vln+ids_noised", "vln+ids_mcq")
 RESAMPLES = 10000
+GOALS = (("success", "SR", 0.40, 100, 1), ("ndtw", "nDTW", 0.60, 100, 1), ("ids_score", "IDS score", 0.5, 1, 3))
+"""The issue's goals for the reference model: (metric, label, at least, scale, digits); and training <= 30 min."""
+GOAL_TRAIN_MIN = 30.0
 HALF_WIDTH = 0.05          # conclusive when the SR interval excludes 0, or is narrower than +-5 points
 
 # --quick: a tiny build (24 episodes in 6 scenes, 8 of them val_unseen), 2 seeds, 30 steps, 4 eval episodes
-QUICK = {"seeds": 2, "variant_seeds": 2, "steps": 30, "batch": 4, "eval_every": 10, "scarce": 6, "eval_episodes": 4,
-         "holdout": 2, "max_steps": 120}
+QUICK = {"seeds": 2, "variant_seeds": 2, "reference_steps": 30, "steps": 30, "batch": 4, "eval_every": 10,
+         "scarce": 6, "eval_episodes": 4, "holdout": 2, "max_steps": 120}
 QUICK_INGEST = {"episodes": 24, "episodes_per_scene": 4, "val_every": 3, "shards": {"max_episodes": 4}}
 # the full ablation: 8 seeds for vln vs vln+ids (the seeds' spread, not the episodes', sets the width of the SR
-# interval: at 5 seeds it was +-6 points), 5 for each variant, every val_unseen episode of pipelines/nav.toml (120)
-FULL = {"seeds": 8, "variant_seeds": 5, "steps": 500, "batch": 16, "eval_every": 100, "scarce": 100,
-        "eval_episodes": 120,
-        "holdout": 20, "max_steps": 500}
+# interval: at 5 seeds it was +-6 points), 5 for each variant, every val_unseen episode of pipelines/nav.toml (120);
+# the reference model at most 8,000 steps (~0.2 s a step on a free core here: under the 30 minutes of the goal)
+FULL = {"seeds": 8, "variant_seeds": 5, "reference_steps": 8000, "steps": 500, "batch": 16, "eval_every": 100,
+        "scarce": 100, "eval_episodes": 120, "holdout": 20, "max_steps": 500}
 
 
 @dataclass(frozen=True)
@@ -130,6 +133,72 @@ def do_run(r: Run, a: argparse.Namespace) -> str:
     (a.out / f"{r.name}.time.json").write_text(json.dumps(times) + "\n")
     return (f"{r.name}: {t3 - t0:.0f} s (train {t1 - t0:.0f}, eval-nav {t2 - t1:.0f}, eval-ids {t3 - t2:.0f}); "
             f"{sum(cpu.values()):.0f} CPU s")
+
+
+def reference_done(out: Path) -> bool:
+    return all((out / f"reference.{ext}").exists() for ext in ("nav.json", "ids.json", "pt.train.json"))
+
+
+def do_reference(a: argparse.Namespace) -> str:
+    """The reference model: ``navida-data train`` with its defaults (vln+ids, early stopping) on every
+    training episode, at most ``--reference-steps`` steps; scored with the baselines on every val_unseen
+    episode (``eval-nav --baselines``) and on every val_unseen triplet (``eval-ids``)."""
+    ck, log = a.out / "reference.pt", a.out / "reference.log"
+    if reference_done(a.out):
+        return "reference: done before"
+    t0 = time.monotonic()
+    try:
+        cpu = {"train": sh([*CLI, "train", str(a.dataset), "--out", str(ck), "--steps", str(a.reference_steps),
+                            "--holdout", str(a.holdout)], log)}
+        t1 = time.monotonic()
+        cpu["eval_nav"] = sh([*CLI, "eval-nav", str(ck), str(a.dataset), "--baselines", "--release-early-stop",
+                              "--max-steps", str(a.max_steps), "--predictions", str(a.out / "reference.nav.jsonl")],
+                             log)
+        t2 = time.monotonic()
+        cpu["eval_ids"] = sh([*CLI, "eval-ids", str(ck), str(a.dataset), "--predictions",
+                              str(a.out / "reference.ids.jsonl")], log)
+        t3 = time.monotonic()
+    except RuntimeError as e:
+        return f"reference: FAILED: {e}"
+    times = {"train": t1 - t0, "eval_nav": t2 - t1, "eval_ids": t3 - t2, "load": os.getloadavg()[0], "cpu": cpu}
+    (a.out / "reference.time.json").write_text(json.dumps(times) + "\n")
+    return f"reference: {t3 - t0:.0f} s (train {t1 - t0:.0f}, eval-nav {t2 - t1:.0f}, eval-ids {t3 - t2:.0f})"
+
+
+def reference_section(out: Path, reference_steps: int) -> str:
+    """The reference model's figures against the issue's goals (empty until its run has finished)."""
+    if not reference_done(out) or not (out / "reference.time.json").exists():
+        return REFERENCE_MISSING.format(steps=reference_steps)
+    nav = json.loads((out / "reference.nav.json").read_text())
+    ids = json.loads((out / "reference.ids.json").read_text())
+    tr = json.loads((out / "reference.pt.train.json").read_text())
+    tm = json.loads((out / "reference.time.json").read_text())
+    policies = {"model (vln+ids)": nav, **nav.get("baselines", {})}
+    rows = ["| policy | SR % | OSR % | SPL % | nDTW % | NE (m) | steps | collisions/ep |",
+            "|---|---|---|---|---|---|---|---|"]
+    for name, m in policies.items():
+        rows.append(f"| {name} | {100 * m['success']:.1f} | {100 * m['oracle_success']:.1f} | {100 * m['spl']:.1f} | "
+                    f"{100 * m['ndtw']:.1f} | {m['ne']:.2f} | {m['steps']:.1f} | {m.get('collisions', 0.0):.1f} |")
+    got = {"success": nav["success"], "ndtw": nav["ndtw"], "ids_score": ids["ids_score"]}
+    goals = ["| goal | measured | met |", "|---|---|---|"]
+    for key, label, least, scale, digits in GOALS:
+        where = f" ({int(nav['episodes'])} episodes)" if key != "ids_score" else f" ({int(ids['samples'])} triplets)"
+        goals.append(f"| {label} >= {scale * least:g} | {scale * got[key]:.{digits}f}{where} | "
+                     f"{'yes' if got[key] >= least else 'NO'} |")
+    train_min = tm["train"] / 60
+    goals.append(f"| training <= {GOAL_TRAIN_MIN:g} min on this machine | {train_min:.1f} min (the whole `train` "
+                 f"command) | {'yes' if train_min <= GOAL_TRAIN_MIN else 'NO'} |")
+    best = (f"best validation loss {tr['best_val_loss']:.4f} at step {tr['best_step']}" if tr.get("best_step")
+            else "no validation loss")
+    share = tr["share"]
+    return REFERENCE.format(
+        max_steps=reference_steps, steps=tr["steps"], best=best,
+        early=" (stopped early)" if tr["stopped_early"] else "",
+        halvings=tr["lr_halvings"], loop_min=tr["train_seconds"] / 60, cmd_min=train_min,
+        cpu_min=tm["cpu"]["train"] / 60, sps=tr["steps_per_s"], samples=tr["samples_per_s"],
+        data=100 * share["data"], step=100 * share["step"], val=100 * share["val"], episodes=tr["training_episodes"],
+        curve=_rel(Path(tr["curve"])), eval_min=tm["eval_nav"] / 60, ids_s=tm["eval_ids"], table="\n".join(rows),
+        goals="\n".join(goals), load=tm["load"])
 
 
 def load(out: Path, r: Run) -> dict[str, Any]:
@@ -314,7 +383,8 @@ def write_doc(a: argparse.Namespace, todo: Sequence[Run], commit: str | None = N
     invocations = timing(a.out)["invocations"]
     wall = sum(i["seconds"] for i in invocations)
     loads = [i["load"] for i in invocations] or [os.getloadavg()[0]]
-    run_times = [json.loads(p.read_text()) for p in sorted(a.out.glob("*.time.json"))]
+    run_times = [json.loads(p.read_text()) for p in sorted(a.out.glob("*.time.json"))
+                 if p.name != "reference.time.json"]
     first = next(iter(res.values()))["nav"]
     status = "" if len(res) == len(todo) else PARTIAL.format(done=len(res), total=len(todo), missing=", ".join(
         r.name for r in todo if r not in res))
@@ -328,14 +398,39 @@ def write_doc(a: argparse.Namespace, todo: Sequence[Run], commit: str | None = N
         batch2=2 * a.batch, scarce=a.scarce, episodes=int(first["episodes"]), holdout=a.holdout,
         vln_seen=a.steps * a.batch, streams=a.streams, eval_every=a.eval_every, seeds_1=a.seeds - 1,
         vseeds_1=a.variant_seeds - 1,
-        max_steps=a.max_steps, table=table, diffs=diffs, cmd=" ".join(["python scripts/ablation.py",
-                                                                          *getattr(a, "argv", sys.argv[1:])]))
+        max_steps=a.max_steps, table=table, diffs=diffs,
+        reference=reference_section(a.out, a.reference_steps) if a.reference_steps else "",
+        cmd=" ".join(["python scripts/ablation.py", *getattr(a, "argv", sys.argv[1:])]))
     a.doc.parent.mkdir(parents=True, exist_ok=True)
     tmp = a.doc.with_name(a.doc.name + ".tmp")
     tmp.write_text(text)
     tmp.replace(a.doc)
     return text
 
+
+REFERENCE_MISSING = """
+## The reference model against the goals
+
+Not measured yet: the reference run (`navida-data train` with its defaults, at most {steps} steps, then
+`eval-nav --baselines` and `eval-ids`) has not finished; the same command runs it.
+"""
+
+REFERENCE = """
+## The reference model against the goals
+
+`navida-data train` with its defaults (`vln+ids`, 16 VLN samples + 16 IDS triplets a step, learning-rate
+halving on plateaus, early stopping) on every training episode ({episodes}), at most {max_steps} steps: it took
+{steps} steps{early} ({best}; {halvings} learning-rate halvings), {loop_min:.1f} min in the training loop and
+{cmd_min:.1f} min for the whole command (start-up and the frame cache included; {cpu_min:.1f} CPU min), at
+{sps:.2f} steps/s and {samples:.1f} samples/s; the time went to batches {data:.0f}%, optimiser steps {step:.0f}%,
+validation {val:.0f}% (training does not wait on data). Learning curves: `{curve}`. Then `eval-nav
+--baselines --release-early-stop` on every `val_unseen` episode ({eval_min:.1f} min for the model and the four
+baselines) and `eval-ids` on every `val_unseen` triplet ({ids_s:.0f} s). Load average {load:.1f} at its end.
+
+{table}
+
+{goals}
+"""
 
 PARTIAL = """
 > **Partial:** {done} of {total} runs have finished; the tables below cover only those (a difference
@@ -387,7 +482,7 @@ with 95% percentile bootstrap intervals ({resamples:,} resamples of seeds and of
 means: the SR interval excludes 0, or it is narrower than ±5 points.
 
 {diffs}
-""".replace("{resamples:,}", f"{RESAMPLES:,}")
+{reference}""".replace("{resamples:,}", f"{RESAMPLES:,}")
 
 
 # ---- setup and main ---------------------------------------------------------------------------------
@@ -465,8 +560,9 @@ def main(argv: Sequence[str] | None = None) -> None:
         try:
             setup(a)
             record()
+            jobs: list[Run | None] = [None, *todo] if a.reference_steps else list(todo)   # None: the reference
             with ThreadPoolExecutor(a.streams) as pool:
-                for line in pool.map(lambda r: do_run(r, a), todo):
+                for line in pool.map(lambda r: do_reference(a) if r is None else do_run(r, a), jobs):
                     print(line, flush=True)
                     failed += "FAILED" in line
                     record()

@@ -136,6 +136,41 @@ def test_doc_from_metrics(setting):
         assert not any(line.startswith(f"| all | {arm} |") for line in text.splitlines())
 
 
+def _write_reference(out: Path, success: float, train_s: float) -> None:
+    def nav(sr: float) -> dict[str, float]:
+        return {"success": sr, "oracle_success": sr + 0.1, "spl": 0.9 * sr, "ndtw": 0.5 + sr / 2, "ne": 6 - 4 * sr,
+                "steps": 40.0, "collisions": 1.0, "episodes": 120.0}
+    (out / "reference.nav.json").write_text(json.dumps({**nav(success), "baselines": {
+        "oracle": nav(1.0), "stop": nav(0.0), "forward": nav(0.04), "random": nav(0.03)}, "per_episode": []}))
+    (out / "reference.ids.json").write_text(json.dumps({"ids_score": 0.2, "samples": 917}))
+    (out / "reference.pt.train.json").write_text(json.dumps({
+        "steps": 4200, "best_step": 3900, "best_val_loss": 0.36, "stopped_early": True, "lr_halvings": 3,
+        "train_seconds": train_s - 30, "training_episodes": 1060, "steps_per_s": 4.9, "samples_per_s": 157.0,
+        "share": {"data": 0.02, "step": 0.95, "val": 0.03}, "curve": str(out / "reference.pt.curve.png")}))
+    (out / "reference.time.json").write_text(json.dumps({"train": train_s, "eval_nav": 300.0, "eval_ids": 12.0,
+                                                          "load": 2.0, "cpu": {"train": train_s - 60}}))
+
+
+def test_doc_states_the_reference_model_against_the_goals(setting):
+    a, todo = setting
+    text = ab.write_doc(a, todo, commit="abc1234")
+    assert "## The reference model against the goals" in text and "Not measured yet" in text
+    _write_reference(a.out, 0.45, 20 * 60)
+    text = ab.write_doc(a, todo, commit="abc1234")
+    assert "Not measured yet" not in text and "it took\n4200 steps (stopped early)" in text
+    rows = {line.split(" | ")[0]: line for line in text.splitlines() if line.startswith("| ")}
+    assert rows["| model (vln+ids)"].startswith("| model (vln+ids) | 45.0 | 55.0 |")
+    assert {"| oracle", "| stop", "| forward", "| random"} <= set(rows)
+    assert rows["| SR >= 40"].endswith("| 45.0 (120 episodes) | yes |")
+    assert rows["| nDTW >= 60"].endswith("| 72.5 (120 episodes) | yes |")
+    assert rows["| IDS score >= 0.5"].endswith("| 0.200 (917 triplets) | NO |")
+    assert rows["| training <= 30 min on this machine"].endswith("| yes |")
+    assert "the 30 runs take about 24 min" in text                      # the reference is not one of the 30 runs
+    _write_reference(a.out, 0.30, 31 * 60)
+    text = ab.write_doc(a, todo, commit="abc1234")
+    assert "| 30.0 (120 episodes) | NO |" in text and "| 31.0 min (the whole `train` command) | NO |" in text
+
+
 def test_doc_names_the_commit_the_runs_ran(setting):
     a, todo = setting
     t = json.loads((a.out / "timing.json").read_text())

@@ -50,10 +50,11 @@ HALF_WIDTH = 0.05          # conclusive when the SR interval excludes 0, or is n
 QUICK = {"seeds": 2, "variant_seeds": 2, "reference_steps": 30, "steps": 30, "batch": 4, "eval_every": 10,
          "scarce": 6, "eval_episodes": 4, "holdout": 2, "max_steps": 120}
 QUICK_INGEST = {"episodes": 24, "episodes_per_scene": 4, "val_every": 3, "shards": {"max_episodes": 4}}
-# the full ablation: 8 seeds for vln vs vln+ids (the seeds' spread, not the episodes', sets the width of the SR
-# interval: at 5 seeds it was +-6 points), 5 for each variant, every val_unseen episode of pipelines/nav.toml (120);
+# the full ablation: 12 seeds for vln vs vln+ids (the seeds' spread, not the episodes', sets the width of the SR
+# interval: +-6 points at 5 seeds and 300 steps, +-6.1 at 7 seeds and 500 steps), 5 for each variant, every
+# val_unseen episode of pipelines/nav.toml (120);
 # the reference model at most 8,000 steps (~0.2 s a step on a free core here: under the 30 minutes of the goal)
-FULL = {"seeds": 8, "variant_seeds": 5, "reference_steps": 8000, "steps": 500, "batch": 16, "eval_every": 100,
+FULL = {"seeds": 12, "variant_seeds": 5, "reference_steps": 8000, "steps": 500, "batch": 16, "eval_every": 100,
         "scarce": 100, "eval_episodes": 120, "holdout": 20, "max_steps": 500}
 
 

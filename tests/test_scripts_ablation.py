@@ -202,10 +202,10 @@ def test_quick_pipeline_is_the_nav_pipeline_made_tiny(tmp_path):
     assert len(ab.runs(a.seeds, a.scarce, a.variant_seeds)) == 12
 
 
-def test_the_full_ablation_runs_8_seeds_of_the_main_comparison_and_5_of_each_variant(tmp_path):
+def test_the_full_ablation_runs_12_seeds_of_the_main_comparison_and_5_of_each_variant(tmp_path):
     a = ab.parse(["--out", str(tmp_path)])
     todo = ab.runs(a.seeds, a.scarce, a.variant_seeds)
-    assert (a.seeds, a.variant_seeds, a.eval_episodes) == (8, 5, 120)
+    assert (a.seeds, a.variant_seeds, a.eval_episodes) == (12, 5, 120)
     count = {arm: sum(r.arm == arm for r in todo) for arm in ab.ARMS}
-    assert count == {"vln": 16, "vln+ids": 16, "vln+ids_noised": 5, "vln+ids_mcq": 5}
+    assert count == {"vln": 24, "vln+ids": 24, "vln+ids_noised": 5, "vln+ids_mcq": 5}
     assert todo[:2] == [ab.Run(100, "vln", 0), ab.Run(100, "vln+ids", 0)]     # the main comparison first

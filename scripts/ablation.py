@@ -47,15 +47,16 @@ GOAL_TRAIN_MIN = 30.0
 HALF_WIDTH = 0.05          # conclusive when the SR interval excludes 0, or is narrower than +-5 points
 
 # --quick: a tiny build (24 episodes in 6 scenes, 8 of them val_unseen), 2 seeds, 30 steps, 4 eval episodes
-QUICK = {"seeds": 2, "variant_seeds": 2, "reference_steps": 30, "steps": 30, "batch": 4, "eval_every": 10,
-         "scarce": 6, "eval_episodes": 4, "holdout": 2, "max_steps": 120}
+QUICK = {"seeds": 2, "scarce_seeds": 2, "variant_seeds": 2, "reference_steps": 30, "steps": 30, "batch": 4,
+         "eval_every": 10, "scarce": 6, "eval_episodes": 4, "holdout": 2, "max_steps": 120}
 QUICK_INGEST = {"episodes": 24, "episodes_per_scene": 4, "val_every": 3, "shards": {"max_episodes": 4}}
-# the full ablation: 12 seeds for vln vs vln+ids (the seeds' spread, not the episodes', sets the width of the SR
-# interval: +-6 points at 5 seeds and 300 steps, +-6.1 at 7 seeds and 500 steps), 5 for each variant, every
+# the full ablation: 16 seeds for vln vs vln+ids at the scarce size, 12 at all data (the seeds' spread, not the
+# episodes', sets the width of the SR interval: +-6 points at 5 seeds and 300 steps; at 500 steps +-6.1 at 7 seeds
+# and +-5.25 at 12 seeds at the scarce size, where the arms' spread is largest), 5 for each variant, every
 # val_unseen episode of pipelines/nav.toml (120);
 # the reference model at most 8,000 steps (~0.2 s a step on a free core here: under the 30 minutes of the goal)
-FULL = {"seeds": 12, "variant_seeds": 5, "reference_steps": 8000, "steps": 500, "batch": 16, "eval_every": 100,
-        "scarce": 100, "eval_episodes": 120, "holdout": 20, "max_steps": 500}
+FULL = {"seeds": 12, "scarce_seeds": 16, "variant_seeds": 5, "reference_steps": 8000, "steps": 500, "batch": 16,
+        "eval_every": 100, "scarce": 100, "eval_episodes": 120, "holdout": 20, "max_steps": 500}
 
 
 @dataclass(frozen=True)
@@ -70,10 +71,13 @@ class Run:
         return f"{self.arm.replace('+', '_')}-{size}-s{self.seed}"
 
 
-def runs(seeds: int, scarce: int, variant_seeds: int | None = None) -> list[Run]:
-    """Every run of the ablation, in the order they are started (the main comparison first): ``seeds`` seeds
-    of vln and vln+ids at both sizes, ``variant_seeds`` (default ``seeds``) of each variant at the scarce size."""
-    out = [Run(size, arm, s) for size in (scarce, None) for s in range(seeds) for arm in ("vln", "vln+ids")]
+def runs(seeds: int, scarce: int, variant_seeds: int | None = None, scarce_seeds: int | None = None) -> list[Run]:
+    """Every run of the ablation, in the order they are started (the main comparison first): ``scarce_seeds``
+    (default ``seeds``) seeds of vln and vln+ids at the scarce size, ``seeds`` at all data, ``variant_seeds``
+    (default ``seeds``) of each variant at the scarce size."""
+    n_scarce = seeds if scarce_seeds is None else scarce_seeds
+    out = [Run(size, arm, s) for size, n in ((scarce, n_scarce), (None, seeds)) for s in range(n)
+           for arm in ("vln", "vln+ids")]
     out += [Run(scarce, arm, s) for s in range(seeds if variant_seeds is None else variant_seeds)
             for arm in ("vln+ids_noised", "vln+ids_mcq")]
     return out
@@ -398,7 +402,7 @@ def write_doc(a: argparse.Namespace, todo: Sequence[Run], commit: str | None = N
         load=f"{min(loads):.1f}-{max(loads):.1f}", seeds=a.seeds, steps=a.steps, batch=a.batch,
         batch2=2 * a.batch, scarce=a.scarce, episodes=int(first["episodes"]), holdout=a.holdout,
         vln_seen=a.steps * a.batch, streams=a.streams, eval_every=a.eval_every, seeds_1=a.seeds - 1,
-        vseeds_1=a.variant_seeds - 1,
+        vseeds_1=a.variant_seeds - 1, sseeds_1=a.scarce_seeds - 1,
         max_steps=a.max_steps, table=table, diffs=diffs,
         reference=reference_section(a.out, a.reference_steps) if a.reference_steps else "",
         cmd=" ".join(["python scripts/ablation.py", *getattr(a, "argv", sys.argv[1:])]))
@@ -465,7 +469,8 @@ in closed loop in the synthetic world's unseen scenes. It is written by `make ab
   triplets per step on top, so twice the samples in all and about twice the compute per step.
   Learning-rate warm-up then halving on plateaus of the validation loss (every {eval_every} steps); no
   early stopping (`--patience 0`), so each run takes its full budget; evaluation uses its best weights.
-- Seeds 0..{seeds_1} for `vln` and `vln+ids` at each size, 0..{vseeds_1} for each variant (weights and batches).
+- Seeds 0..{sseeds_1} for `vln` and `vln+ids` at the scarce size, 0..{seeds_1} at all data, 0..{vseeds_1} for each
+  variant (weights and batches).
 - Evaluation: `eval-nav --release-early-stop` on the first {episodes} `val_unseen` episodes (scenes never
   trained on), NaVIDA's evaluator rules (lenient reading, first 2 sub-actions executed, STOP after 25 steps
   with an unchanged distance to the goal or after 400 steps; {max_steps}-step limit), VLN-CE metrics (success
@@ -550,7 +555,7 @@ def setup(a: argparse.Namespace) -> None:
 
 def main(argv: Sequence[str] | None = None) -> None:
     a = parse(sys.argv[1:] if argv is None else argv)
-    todo = runs(a.seeds, a.scarce, a.variant_seeds)
+    todo = runs(a.seeds, a.scarce, a.variant_seeds, a.scarce_seeds)
     a.out.mkdir(parents=True, exist_ok=True)
     failed = 0
     if not a.doc_only:

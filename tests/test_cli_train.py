@@ -50,7 +50,7 @@ def test_train_then_evaluate(synth_val_dataset, tmp_path):
     assert len((tmp_path / "ck.pt.val_unseen.ids.jsonl").read_text().splitlines()) == 5
 
 
-def test_ids_pair_is_a_train_option_kept_in_the_checkpoint(synth_val_dataset, tmp_path):
+def test_model_options_of_train_are_kept_in_the_checkpoint(synth_val_dataset, tmp_path):
     for flag, want in (("--ids-pair", True), ("--no-ids-pair", False)):
         ck = tmp_path / f"{want}.pt"
         r = runner.invoke(app, ["train", str(synth_val_dataset), "--steps", "1", "--batch-size", "2", "--out", str(ck),
@@ -58,6 +58,11 @@ def test_ids_pair_is_a_train_option_kept_in_the_checkpoint(synth_val_dataset, tm
         assert r.exit_code == 0, r.output
         got = load_checkpoint(ck)
         assert got.config.model.ids_pair is want and (got.model.pair is not None) is want
+    r = runner.invoke(app, ["train", str(synth_val_dataset), "--steps", "1", "--batch-size", "2", "--out",
+                            str(tmp_path / "d32.pt"), "--dim", "32"])
+    assert r.exit_code == 0, r.output
+    got = load_checkpoint(tmp_path / "d32.pt")
+    assert got.config.model.dim == 32 and got.model.out.in_features == 32
 
 
 def test_cli_errors_are_one_line(synth_val_dataset, tmp_path):

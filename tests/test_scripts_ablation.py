@@ -79,8 +79,9 @@ def setting(tmp_path):
     out = tmp_path / "abl"
     out.mkdir()
     a = ab.parse(["--dataset", str(ds), "--out", str(out), "--doc", str(tmp_path / "ablation.md"), "--seeds", "5",
-                  "--variant-seeds", "5", "--steps", "300", "--eval-every", "50", "--eval-episodes", "100"])
-    todo = ab.runs(a.seeds, a.scarce, a.variant_seeds)
+                  "--variant-seeds", "5", "--scarce-seeds", "5", "--steps", "300", "--eval-every", "50",
+                  "--eval-episodes", "100"])
+    todo = ab.runs(a.seeds, a.scarce, a.variant_seeds, a.scarce_seeds)
     rng = np.random.default_rng(0)
     for r in todo:
         n = 40
@@ -202,10 +203,13 @@ def test_quick_pipeline_is_the_nav_pipeline_made_tiny(tmp_path):
     assert len(ab.runs(a.seeds, a.scarce, a.variant_seeds)) == 12
 
 
-def test_the_full_ablation_runs_12_seeds_of_the_main_comparison_and_5_of_each_variant(tmp_path):
+def test_the_full_ablation_runs_16_and_12_seeds_of_the_main_comparison_and_5_of_each_variant(tmp_path):
     a = ab.parse(["--out", str(tmp_path)])
-    todo = ab.runs(a.seeds, a.scarce, a.variant_seeds)
-    assert (a.seeds, a.variant_seeds, a.eval_episodes) == (12, 5, 120)
-    count = {arm: sum(r.arm == arm for r in todo) for arm in ab.ARMS}
-    assert count == {"vln": 24, "vln+ids": 24, "vln+ids_noised": 5, "vln+ids_mcq": 5}
+    todo = ab.runs(a.seeds, a.scarce, a.variant_seeds, a.scarce_seeds)
+    assert (a.scarce_seeds, a.seeds, a.variant_seeds, a.eval_episodes) == (16, 12, 5, 120)
+    count = {(arm, size): sum(r.arm == arm and r.episodes == size for r in todo) for arm in ab.ARMS
+             for size in (100, None)}
+    assert count == {("vln", 100): 16, ("vln+ids", 100): 16, ("vln", None): 12, ("vln+ids", None): 12,
+                     ("vln+ids_noised", 100): 5, ("vln+ids_mcq", 100): 5, ("vln+ids_noised", None): 0,
+                     ("vln+ids_mcq", None): 0}
     assert todo[:2] == [ab.Run(100, "vln", 0), ab.Run(100, "vln+ids", 0)]     # the main comparison first

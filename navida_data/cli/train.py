@@ -57,6 +57,7 @@ def train(
     cache_dir: Annotated[Path | None, typer.Option("--cache-dir", show_default=False, help="Where decoded frames "
                                                    "are cached (default $NAVIDA_CACHE or ~/.cache/navida-data).")]
     = None,
+    dim: Annotated[int, typer.Option("--dim", help="Width of the model's hidden states (ModelConfig.dim).")] = 128,
     ids_pair: Annotated[bool, typer.Option("--ids-pair/--no-ids-pair", help="IDS triplets also pass a CNN that sees "
                                            "the current and goal views stacked (ModelConfig.ids_pair).")] = False,
 ) -> None:
@@ -68,7 +69,7 @@ def train(
     cfg = TrainConfig(objective=objective, steps=steps, batch_size=batch_size, ids_ratio=ids_ratio, lr=lr,
                       eval_every=eval_every, holdout=holdout, patience=patience, seed=seed, ids_config=ids_config,
                       checkpoint_every=checkpoint_every, train_episodes=train_episodes,
-                      model=ModelConfig(ids_pair=ids_pair))
+                      model=ModelConfig(dim=dim, ids_pair=ids_pair))
     with _progress(f"train {objective.value}", loss=True) as bar:
         task = bar.add_task("train", total=steps, loss="-")
         ck = run_train(dataset, out, cfg,

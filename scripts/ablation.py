@@ -270,6 +270,16 @@ def conclusive(lo: float, hi: float, half_width: float = HALF_WIDTH) -> str:
     return "no"
 
 
+ANSWER = {
+    "yes: excludes 0 (vln+ids better)": "IDS triplets make the agent better (the interval excludes 0)",
+    "yes: excludes 0 (vln better)": "IDS triplets make the agent worse (the interval excludes 0)",
+    "yes: narrower than ±5 points (no difference larger than 5 points)":
+        "no difference larger than 5 points either way (the interval is narrower than ±5 points)",
+    "no": "not conclusive (the interval includes 0 and is wider than ±5 points)",
+}
+"""What each verdict of :func:`conclusive` says about the paper's claim, in the doc's answer."""
+
+
 def _fmt(vals: Sequence[float], scale: float = 100.0, digits: int = 1) -> str:
     v = np.array(vals, np.float64) * scale
     return f"{v.mean():.{digits}f} ± {v.std(ddof=1) if len(v) > 1 else 0.0:.{digits}f}"
@@ -288,6 +298,7 @@ def tables(todo: Sequence[Run], res: dict[Run, dict[str, Any]], rng: np.random.G
              "|---|---|---|---|---|---|---|---|"]
     diffs = ["| train episodes | arm vs vln | seeds | SR diff (95% CI) | SPL diff | nDTW diff | IDS score diff | "
              "conclusive (SR) |", "|---|---|---|---|---|---|---|---|"]
+    answers: list[str] = []
     sizes = sorted({r.episodes for r in todo}, key=lambda x: (x is None, x or 0))
     for size in sizes:
         label = "all" if size is None else str(size)
@@ -308,9 +319,13 @@ def tables(todo: Sequence[Run], res: dict[Run, dict[str, Any]], rng: np.random.G
             base, other = [p[0] for p in pairs], [p[1] for p in pairs]
             cells = [bootstrap_mean(paired(base, other, k), rng) for k in ("success", "spl", "ndtw")]
             ids = bootstrap_mean(paired_ids(base, other), rng)
+            if arm == "vln+ids":
+                answers.append(f"- {'the first ' + label if size is not None else 'all'} training episodes, "
+                               f"{len(pairs)} seeds: SR of `vln+ids` minus `vln` {_ci(*cells[0], 100, 1)} points: "
+                               f"{ANSWER[conclusive(cells[0][1], cells[0][2])]}.")
             diffs.append(f"| {label} | {arm} | {len(pairs)} | " + " | ".join(_ci(*c, 100, 1) for c in cells)
                          + f" | {_ci(*ids, 1, 3)} | {conclusive(cells[0][1], cells[0][2])} |")
-    return "\n".join(lines), "\n".join(diffs)
+    return "\n".join(lines), "\n".join(diffs) + "\n\nThe answer, by the rule above:\n\n" + "\n".join(answers)
 
 
 def _git(*args: str) -> str:

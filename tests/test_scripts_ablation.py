@@ -132,6 +132,10 @@ def test_doc_from_metrics(setting):
     same = _diff_row(text, "all", "vln+ids")                                   # identical metrics: 0, a point
     assert "+0.0 [+0.0, +0.0]" in same and "+0.000 [+0.000, +0.000]" in same
     assert "yes: narrower than ±5 points" in same
+    assert ("- the first 100 training episodes, 5 seeds: SR of `vln+ids` minus `vln` " in text
+            and "points: IDS triplets make the agent better (the interval excludes 0)." in text)
+    assert ("- all training episodes, 5 seeds: SR of `vln+ids` minus `vln` +0.0 [+0.0, +0.0] points: no difference"
+            in text)
     for arm in ("vln+ids_noised", "vln+ids_mcq"):                               # the variants at the scarce size
         assert _diff_row(text, "100", arm)
         assert not any(line.startswith(f"| all | {arm} |") for line in text.splitlines())

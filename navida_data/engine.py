@@ -156,7 +156,10 @@ def _worker_died(procs: dict[int, Any], slots: Any, jobs: dict[int, Any]) -> Wor
     for p in procs.values():
         p.join(5)
     codes = {pid: p.exitcode for pid, p in procs.items()}
-    dead = [pid for pid, c in codes.items() if c not in (0, -signal.SIGTERM)] or list(codes)
+    # a worker with a death code first: one still running (no code yet, e.g. slow to stop under load) is only
+    # named when no worker has died for certain
+    definite = [pid for pid, c in codes.items() if c is not None and c not in (0, -signal.SIGTERM)]
+    dead = definite or [pid for pid, c in codes.items() if c is None] or list(codes)
     with slots.get_lock():
         running = {slots[i]: slots[i + 1] for i in range(0, len(slots), 2) if slots[i]}
     named = [(pid, running[pid]) for pid in dead if pid in running and running[pid] in jobs]

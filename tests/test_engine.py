@@ -8,6 +8,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -219,3 +220,30 @@ def test_ray_engine_keeps_order_and_reraises_job_errors_as_themselves(local_ray)
         list(eng.map(fail_at_3, range(6)))
     assert type(e.value) is InputError
     assert str(e.value).count("\n") == 0
+
+
+class _Proc:
+    def __init__(self, exitcode: int | None) -> None:
+        self.exitcode = exitcode
+
+    def join(self, timeout: float | None = None) -> None:
+        pass
+
+
+def test_a_dead_worker_is_named_before_one_that_is_still_running():
+    from navida_data.engine import _worker_died
+
+    @dataclass
+    class Job:
+        shard: int
+        stage: str = "chunk"
+
+    slots = mp.Array("q", 4)
+    slots[0], slots[1], slots[2], slots[3] = 101, 0, 102, 1          # pid 101 runs job 0, pid 102 job 1
+    jobs = {0: Job(0), 1: Job(1)}
+    for procs in ({101: _Proc(None), 102: _Proc(-signal.SIGKILL)}, {102: _Proc(-signal.SIGKILL), 101: _Proc(None)}):
+        err = str(_worker_died(procs, slots, jobs))                   # the still-running one first or last
+        assert "shard 1 of stage chunk" in err and "SIGKILL" in err
+    err = str(_worker_died({101: _Proc(None), 102: _Proc(0)}, slots, jobs))
+    assert "shard 0" in err and "stopped answering" in err            # no certain death: the silent one
+

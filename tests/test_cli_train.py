@@ -63,6 +63,9 @@ def test_model_options_of_train_are_kept_in_the_checkpoint(synth_val_dataset, tm
     assert r.exit_code == 0, r.output
     got = load_checkpoint(tmp_path / "d32.pt")
     assert got.config.model.dim == 32 and got.model.out.in_features == 32
+    r = runner.invoke(app, ["train", str(synth_val_dataset), "--steps", "1", "--out", str(tmp_path / "odd.pt"),
+                            "--dim", "33"])
+    assert r.exit_code != 0 and "--dim must be even" in str(r.exception) and not (tmp_path / "odd.pt").exists()
 
 
 def test_cli_errors_are_one_line(synth_val_dataset, tmp_path):

@@ -33,6 +33,9 @@ class ModelConfig:
             raise ConfigError(f"image size must be multiples of 16 (>= 16), got {self.image_w}x{self.image_h}")
         if min(self.dim, self.word_dim, self.max_views, self.max_target_tokens) < 1:
             raise ConfigError("model sizes must be positive")
+        if self.dim % 2:
+            raise ConfigError(f"--dim must be even (the instruction encoder is a bidirectional GRU of dim / 2 a "
+                              f"direction), got {self.dim}")
 
 
 class Objective(StrEnum):

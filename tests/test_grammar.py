@@ -1,3 +1,4 @@
+import itertools
 import random
 import re
 
@@ -6,7 +7,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from navida_data.core.actions import Units
-from navida_data.core.grammar import Style, SubAction, expand, parse, read_model_output, render
+from navida_data.core.grammar import Style, SubAction, canonical, expand, parse, read_model_output, render
 from navida_data.errors import GrammarError
 
 S = SubAction
@@ -56,6 +57,24 @@ def test_render_then_parse_roundtrip(subs, with_stop):
 def test_roundtrip_with_units(subs, turn):
     u = Units(turn_deg=turn)
     assert parse(render(subs, u), u) == subs
+
+
+@given(subactions, st.booleans())
+def test_canonical_keeps_the_atomic_actions_in_the_fewest_sub_actions(subs, with_stop):
+    if with_stop:
+        subs = subs + [S(0, 1)]
+    can = canonical(subs)
+    assert expand(can) == expand(subs)
+    runs = [list(g) for _, g in itertools.groupby(expand(subs))]
+    # a run of n equal moves takes ceil(n / 3) sub-actions, all full but the last
+    assert len(can) == sum(-(-len(r) // 3) if r[0] else len(r) for r in runs)
+    assert all(a.action != b.action or a.count == 3 for a, b in zip(can, can[1:]))
+    assert canonical(can) == can and parse(render(can)) == can
+
+
+def test_canonical_merges_the_release_split():
+    assert render(canonical(parse("forward 25 cm, forward 75 cm, forward 25 cm"))) == "forward 75 cm, forward 50 cm"
+    assert render(canonical(parse("turn left 15 degree, turn left 15 degree, stop"))) == "turn left 30 degree, stop"
 
 
 @given(subactions)

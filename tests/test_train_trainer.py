@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import pytest
 import torch
 
+from navida_data.core.grammar import canonical, parse, render
 from navida_data.errors import ConfigError, DatasetError
-from navida_data.train.config import ModelConfig, Objective, TrainConfig
-from navida_data.train.trainer import load_checkpoint, train
+from navida_data.train.config import ModelConfig, Objective, Schedule, Targets, TrainConfig
+from navida_data.train.data import TrainingData, model_decode, target_of
+from navida_data.train.trainer import _after_validation, learning_rate, load_checkpoint, train
 
 SMALL = ModelConfig(dim=32, word_dim=16)
 
@@ -92,3 +96,47 @@ def test_checkpoints_are_guarded(synth_val_dataset, tmp_path):
     assert foreign.read_text() == "mine"
     with pytest.raises(ConfigError):
         TrainConfig(ids_ratio=1.0)
+
+
+def test_the_cosine_schedule_warms_up_then_decays_to_zero_at_steps():
+    cfg = TrainConfig(steps=1100, warmup_steps=100, lr=1e-3, schedule=Schedule.cosine)
+    assert learning_rate(cfg, 0, 0) == pytest.approx(1e-5)
+    assert learning_rate(cfg, 99, 0) == pytest.approx(1e-3)
+    assert learning_rate(cfg, 600, 0) == pytest.approx(5e-4)
+    assert learning_rate(cfg, 1100, 0) == pytest.approx(0.0, abs=1e-12)
+    assert learning_rate(cfg, 600, 3) == learning_rate(cfg, 600, 0)     # plateau halvings do not apply
+    lrs = [learning_rate(cfg, s, 0) for s in range(99, 1101)]
+    assert all(a >= b for a, b in zip(lrs, lrs[1:]))
+    plateau = TrainConfig(steps=1100, warmup_steps=100, lr=1e-3)
+    assert learning_rate(plateau, 600, 2) == pytest.approx(2.5e-4)
+
+
+def test_cosine_never_halves_on_a_plateau_and_canonical_targets_are_learnt(synth_val_dataset, tmp_path):
+    stalls = [1.0, 1.1, 1.2, 1.3]
+    for schedule, halvings in ((Schedule.plateau, 3), (Schedule.cosine, 0)):
+        ck = SimpleNamespace(config=TrainConfig(schedule=schedule, lr_patience=1, patience=0), val_losses=[],
+                             best=None, best_step=0, bad_evals=0, decays=0, stopped_early=False, step=0,
+                             model=torch.nn.Linear(1, 1))
+        for v in stalls:
+            _after_validation(ck, v)
+        assert ck.decays == halvings and ck.bad_evals == 3
+    train(synth_val_dataset, tmp_path / "c.pt", _cfg(steps=4, schedule=Schedule.cosine, targets=Targets.canonical))
+    again = load_checkpoint(tmp_path / "c.pt")
+    assert again.config.schedule == Schedule.cosine and again.config.targets == Targets.canonical
+    # the decoder's vocabulary holds the canonical texts' amounts; the data's release texts are unchanged
+    data = TrainingData(synth_val_dataset, ("vln", "ids"), model_decode(SMALL), "train", targets="canonical")
+    release = TrainingData(synth_val_dataset, ("vln", "ids"), model_decode(SMALL), "train")
+    pairs = [(a.target_text, b.target_text) for t in data.items for a, b in zip(data.items[t], release.items[t])]
+    assert all(a == render(canonical(parse(b))) for a, b in pairs)
+    assert any(a != b for a, b in pairs)
+    # a checkpoint written before the options reads as the release's behaviour
+    old = {k: v for k, v in TrainConfig().to_dict().items() if k not in ("schedule", "targets")}
+    assert TrainConfig.from_dict(old) == TrainConfig()
+
+
+def test_target_of_keeps_what_is_not_action_grammar():
+    assert target_of("forward 25 cm, forward 50 cm", "canonical") == "forward 75 cm"
+    assert target_of("forward 25 cm, forward 50 cm") == "forward 25 cm, forward 50 cm"
+    assert target_of("B", "canonical") == "B"                       # an MCQ answer
+    with pytest.raises(ValueError, match="unknown targets"):
+        target_of("stop", "shortest")

@@ -12,7 +12,7 @@ import typer
 from navida_data.cli.options import DatasetDir
 from navida_data.cli.render import console, kv_table
 from navida_data.storage.shards import write_bytes_atomic
-from navida_data.train.config import Objective
+from navida_data.train.config import Objective, Schedule, Targets
 
 if TYPE_CHECKING:
     from rich.progress import Progress, TaskID
@@ -60,6 +60,14 @@ def train(
     dim: Annotated[int, typer.Option("--dim", help="Width of the model's hidden states (ModelConfig.dim).")] = 128,
     ids_pair: Annotated[bool, typer.Option("--ids-pair/--no-ids-pair", help="IDS triplets also pass a CNN that sees "
                                            "the current and goal views stacked (ModelConfig.ids_pair).")] = False,
+    schedule: Annotated[Schedule, typer.Option("--schedule", help="plateau: halve the learning rate when the "
+                                               "validation loss stalls; cosine: decay it to 0 at --steps.")]
+    = Schedule.plateau,
+    lr_patience: Annotated[int, typer.Option("--lr-patience", help="plateau: validation losses without "
+                                             "improvement before each halving.")] = 2,
+    targets: Annotated[Targets, typer.Option("--targets", help="release: learn the target text as built; "
+                                             "canonical: the same actions in the fewest sub-actions (the "
+                                             "shards are not changed).")] = Targets.release,
 ) -> None:
     """Train the reference model (CPU, deterministic for a seed); run it again to resume after a kill."""
     from navida_data.train.config import ModelConfig, TrainConfig
@@ -68,8 +76,8 @@ def train(
 
     cfg = TrainConfig(objective=objective, steps=steps, batch_size=batch_size, ids_ratio=ids_ratio, lr=lr,
                       eval_every=eval_every, holdout=holdout, patience=patience, seed=seed, ids_config=ids_config,
-                      checkpoint_every=checkpoint_every, train_episodes=train_episodes,
-                      model=ModelConfig(dim=dim, ids_pair=ids_pair))
+                      checkpoint_every=checkpoint_every, train_episodes=train_episodes, schedule=schedule,
+                      lr_patience=lr_patience, targets=targets, model=ModelConfig(dim=dim, ids_pair=ids_pair))
     with _progress(f"train {objective.value}", loss=True) as bar:
         task = bar.add_task("train", total=steps, loss="-")
         ck = run_train(dataset, out, cfg,

@@ -52,6 +52,19 @@ def expand(subs: Iterable[SubAction]) -> list[int]:
     return out
 
 
+def canonical(subs: Iterable[SubAction]) -> list[SubAction]:
+    """The same atomic actions in the fewest sub-actions: runs of one action merged, each sub-action up to
+    ``MAX_UNITS_PER_SUBACTION`` steps (``forward 25 cm, forward 75 cm`` -> ``forward 75 cm, forward 25 cm``;
+    a stop stays one)."""
+    out: list[SubAction] = []
+    for a in expand(subs):
+        if out and out[-1].action == a and a != Action.STOP and out[-1].count < MAX_UNITS_PER_SUBACTION:
+            out[-1] = SubAction(a, out[-1].count + 1)
+        else:
+            out.append(SubAction(a, 1))
+    return out
+
+
 def _phrase(sub: SubAction, units: Units) -> str:
     a, n = Action(sub.action), int(sub.count)
     if a == Action.STOP:

@@ -43,6 +43,24 @@ class Objective(StrEnum):
     vln_ids = "vln+ids"
 
 
+class Schedule(StrEnum):
+    """``plateau``: halve the learning rate when the validation loss stalls; ``cosine``: decay it along a
+    half cosine from the end of the warm-up to zero at ``steps``."""
+
+    plateau = "plateau"
+    cosine = "cosine"
+
+
+class Targets(StrEnum):
+    """What the decoder learns to emit. ``release``: the sample's target text as built (NaVIDA's, byte for
+    byte); ``canonical``: the same atomic actions written with the fewest sub-actions (consecutive equal
+    actions merged up to 75 cm / 45 degrees), so that the random HPAC split of the release's text is not a
+    second thing to learn. The shards are never changed; an MCQ answer (a letter) is kept as it is."""
+
+    release = "release"
+    canonical = "canonical"
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """objective: ``vln`` or ``vln+ids``; steps: optimiser steps at most; batch_size: samples per step;
@@ -56,7 +74,9 @@ class TrainConfig:
     train_episodes: use only the first N training episodes (by id, after the held-out ones), None for
     all; split: the split trained on; interpolation: the resize filter of the images; model: the
     network's sizes (its image size is the training image size); ids_config: the IDS sample config of
-    ``vln+ids`` (``ids``, or a variant such as ``ids_noised`` or ``ids_mcq``)."""
+    ``vln+ids`` (``ids``, or a variant such as ``ids_noised`` or ``ids_mcq``); schedule: :class:`Schedule`
+    (with ``cosine``, a continued run with a larger ``steps`` stretches the remaining decay); targets:
+    :class:`Targets`."""
 
     objective: Objective = Objective.vln_ids
     steps: int = 3000
@@ -75,6 +95,8 @@ class TrainConfig:
     split: str = "train"
     interpolation: str = "area"
     ids_config: str = "ids"
+    schedule: Schedule = Schedule.plateau
+    targets: Targets = Targets.release
     model: ModelConfig = field(default_factory=ModelConfig)
 
     RESUMABLE = ("steps", "checkpoint_every")
@@ -122,11 +144,15 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["objective"] = self.objective.value
+        d["schedule"] = self.schedule.value
+        d["targets"] = self.targets.value
         return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
         d = dict(d)
         d["objective"] = Objective(d["objective"])
+        d["schedule"] = Schedule(d.get("schedule", Schedule.plateau.value))   # checkpoints before the option
+        d["targets"] = Targets(d.get("targets", Targets.release.value))
         d["model"] = ModelConfig(**d["model"])
         return cls(**d)

@@ -31,8 +31,9 @@ from typing import Any
 
 import numpy as np
 
+from navida_data.core.grammar import canonical, parse, render
 from navida_data.core.hpac import stable_seed
-from navida_data.errors import DatasetError
+from navida_data.errors import DatasetError, GrammarError
 from navida_data.reader import Decode, Reader, decode_image
 from navida_data.storage.schemas import image_bytes_array
 from navida_data.storage.shards import read_shard, write_bytes_atomic
@@ -141,6 +142,21 @@ def _text_input(kind: str, row: dict[str, Any]) -> str | None:
     return prompt[prompt.index("Options:"):] if "Options:" in prompt else None
 
 
+def target_of(text: str, targets: str = "release") -> str:
+    """The decoder's target for a sample's ``target_text`` (:class:`navida_data.train.config.Targets`):
+    the text itself, or (``canonical``) its atomic actions in the fewest sub-actions; a text that is not
+    action grammar (an MCQ letter) is kept."""
+    if targets == "release":
+        return text
+    if targets != "canonical":
+        raise ValueError(f"unknown targets {targets!r}")
+    try:
+        subs = parse(text)
+    except GrammarError:
+        return text
+    return render(canonical(subs))
+
+
 class TrainingData:
     """VLN and IDS items of ``split``: the first ``max_episodes`` of its episodes by id, after the last
     ``holdout`` (at most a fifth of the split's episodes: :attr:`holdout`) are set aside;
@@ -148,7 +164,7 @@ class TrainingData:
 
     def __init__(self, root: Path, tasks: Iterable[str], decode: Decode, split: str = "train",
                  max_episodes: int | None = None, holdout: int = 0, holdout_only: bool = False,
-                 cache_dir: Path | None = None) -> None:
+                 cache_dir: Path | None = None, targets: str = "release") -> None:
         self.root = Path(root)
         self.tasks = tuple(tasks)
         reader = Reader(self.root)
@@ -179,7 +195,8 @@ class TrainingData:
             self.items[task] = [
                 Item(r["sample_id"], kind, r["episode_id"],
                      tuple(index[(f["episode_id"], int(f["step"]))] for f in r["frames"]),
-                     _text_input(kind, r), r["target_text"], tuple(int(f["step"]) for f in r["frames"]))
+                     _text_input(kind, r), target_of(r["target_text"], targets),
+                     tuple(int(f["step"]) for f in r["frames"]))
                 for r in rows[task] if r["episode_id"] in keep]
             if not self.items[task]:
                 raise DatasetError(f"{self.root}: no {task} samples in the chosen episodes")

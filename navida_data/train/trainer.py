@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import copy
 import io
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -36,7 +37,7 @@ import torch
 from navida_data import __version__
 from navida_data.errors import ConfigError, DatasetError
 from navida_data.storage.shards import write_bytes_atomic
-from navida_data.train.config import TrainConfig
+from navida_data.train.config import Schedule, TrainConfig
 from navida_data.train.data import TrainingData, default_cache_dir, model_decode
 from navida_data.train.model import (
     NavModel,
@@ -188,15 +189,20 @@ def _after_validation(ck: Checkpoint, value: float) -> None:
         ck.best, ck.best_step, ck.bad_evals = copy.deepcopy(ck.model.state_dict()), ck.step, 0
         return
     ck.bad_evals += 1
-    if ck.bad_evals % cfg.lr_patience == 0:
+    if cfg.schedule == Schedule.plateau and ck.bad_evals % cfg.lr_patience == 0:
         ck.decays += 1
     if cfg.patience and ck.bad_evals >= cfg.patience:
         ck.stopped_early = True
 
 
 def learning_rate(cfg: TrainConfig, step: int, decays: int) -> float:
-    """The learning rate of optimiser step ``step`` (0-based): linear warm-up, then halved per decay."""
+    """The learning rate of optimiser step ``step`` (0-based): linear warm-up, then halved per decay
+    (``plateau``) or along a half cosine to zero at ``cfg.steps`` (``cosine``)."""
     warm = min(1.0, (step + 1) / cfg.warmup_steps) if cfg.warmup_steps else 1.0
+    if cfg.schedule == Schedule.cosine:
+        span = max(1, cfg.steps - cfg.warmup_steps)
+        done = min(1.0, max(0.0, (step - cfg.warmup_steps) / span))
+        return cfg.lr * warm * 0.5 * (1.0 + math.cos(math.pi * done))
     return cfg.lr * warm * 0.5 ** decays
 
 
@@ -225,7 +231,8 @@ def train(root: Path, out: Path, cfg: TrainConfig, on_start: Callable[[int], Non
         return ck
     cache = default_cache_dir() if cache_dir == "default" else (Path(cache_dir) if cache_dir else None)
     decode = model_decode(cfg.model, cfg.interpolation)
-    data = TrainingData(root, cfg.tasks, decode, cfg.split, cfg.train_episodes, cfg.holdout, cache_dir=cache)
+    data = TrainingData(root, cfg.tasks, decode, cfg.split, cfg.train_episodes, cfg.holdout, cache_dir=cache,
+                        targets=cfg.targets.value)
     held = data.holdout
     if ck is None:
         ck = _start(data, root, cfg)
@@ -233,7 +240,8 @@ def train(root: Path, out: Path, cfg: TrainConfig, on_start: Callable[[int], Non
         raise DatasetError(f"{root}: its training episodes changed since {out} was written; choose another --out")
     val = None
     if held:
-        val = _Validation(TrainingData(root, ("vln",), decode, cfg.split, None, cfg.holdout, True, cache), ck)
+        val = _Validation(TrainingData(root, ("vln",), decode, cfg.split, None, cfg.holdout, True, cache,
+                                       cfg.targets.value), ck)
     say(f"{len(data.episodes)} training episodes ({held} more held out): "
         + ", ".join(f"{n} {t}" for t, n in data.counts().items()) + f" samples, {data.num_frames} frames")
     if on_start:

@@ -44,6 +44,9 @@ RESAMPLES = 10000
 GOALS = (("success", "SR", 0.40, 100, 1), ("ndtw", "nDTW", 0.60, 100, 1), ("ids_score", "IDS score", 0.5, 1, 3))
 """The issue's goals for the reference model: (metric, label, at least, scale, digits); and training <= 30 min."""
 GOAL_TRAIN_MIN = 30.0
+REFERENCE_ARGS: tuple[str, ...] = ()
+"""Options of the reference model's ``navida-data train`` beyond its defaults (the ablation's runs keep the
+defaults: the comparison is between objectives, at equal settings)."""
 HALF_WIDTH = 0.05          # conclusive when the SR interval excludes 0, or is narrower than +-5 points
 
 # --quick: a tiny build (24 episodes in 6 scenes, 8 of them val_unseen), 2 seeds, 30 steps, 4 eval episodes
@@ -145,22 +148,24 @@ def reference_done(out: Path) -> bool:
 
 
 def do_reference(a: argparse.Namespace) -> str:
-    """The reference model: ``navida-data train`` with its defaults (vln+ids, early stopping) on every
-    training episode, at most ``--reference-steps`` steps; scored with the baselines on every val_unseen
-    episode (``eval-nav --baselines``) and on every val_unseen triplet (``eval-ids``)."""
+    """The reference model: ``navida-data train`` with its defaults (vln+ids) and :data:`REFERENCE_ARGS` on
+    every training episode of ``--reference-dataset``, at most ``--reference-steps`` steps; scored with the
+    baselines on the first ``--eval-episodes`` val_unseen episodes (``eval-nav --baselines``: the ablation's
+    episodes, the larger build starting with the ablation's) and on every val_unseen triplet (``eval-ids``)."""
     ck, log = a.out / "reference.pt", a.out / "reference.log"
     if reference_done(a.out):
         return "reference: done before"
     t0 = time.monotonic()
     try:
-        cpu = {"train": sh([*CLI, "train", str(a.dataset), "--out", str(ck), "--steps", str(a.reference_steps),
-                            "--holdout", str(a.holdout)], log)}
+        data = str(a.reference_dataset)
+        cpu = {"train": sh([*CLI, "train", data, "--out", str(ck), "--steps", str(a.reference_steps),
+                            "--holdout", str(a.holdout), *REFERENCE_ARGS], log)}
         t1 = time.monotonic()
-        cpu["eval_nav"] = sh([*CLI, "eval-nav", str(ck), str(a.dataset), "--baselines", "--release-early-stop",
-                              "--max-steps", str(a.max_steps), "--predictions", str(a.out / "reference.nav.jsonl")],
-                             log)
+        cpu["eval_nav"] = sh([*CLI, "eval-nav", str(ck), data, "--baselines", "--release-early-stop", "--max-episodes",
+                              str(a.eval_episodes), "--max-steps", str(a.max_steps), "--predictions",
+                              str(a.out / "reference.nav.jsonl")], log)
         t2 = time.monotonic()
-        cpu["eval_ids"] = sh([*CLI, "eval-ids", str(ck), str(a.dataset), "--predictions",
+        cpu["eval_ids"] = sh([*CLI, "eval-ids", str(ck), data, "--predictions",
                               str(a.out / "reference.ids.jsonl")], log)
         t3 = time.monotonic()
     except RuntimeError as e:
@@ -170,10 +175,12 @@ def do_reference(a: argparse.Namespace) -> str:
     return f"reference: {t3 - t0:.0f} s (train {t1 - t0:.0f}, eval-nav {t2 - t1:.0f}, eval-ids {t3 - t2:.0f})"
 
 
-def reference_section(out: Path, reference_steps: int) -> str:
+def reference_section(out: Path, reference_steps: int, dataset: Path | None = None) -> str:
     """The reference model's figures against the issue's goals (empty until its run has finished)."""
+    opts = " ".join(REFERENCE_ARGS)
+    command = f"navida-data train{' ' + opts if opts else ''}"
     if not reference_done(out) or not (out / "reference.time.json").exists():
-        return REFERENCE_MISSING.format(steps=reference_steps)
+        return REFERENCE_MISSING.format(steps=reference_steps, command=command)
     nav = json.loads((out / "reference.nav.json").read_text())
     ids = json.loads((out / "reference.ids.json").read_text())
     tr = json.loads((out / "reference.pt.train.json").read_text())
@@ -196,8 +203,12 @@ def reference_section(out: Path, reference_steps: int) -> str:
     best = (f"best validation loss {tr['best_val_loss']:.4f} at step {tr['best_step']}" if tr.get("best_step")
             else "no validation loss")
     share = tr["share"]
+    where = "the ablation's dataset"
+    if dataset is not None and (dataset / "manifest.json").exists():
+        digest = hashlib.sha256((dataset / "manifest.json").read_bytes()).hexdigest()[:16]
+        where = f"`{dataset.name}` (manifest hash `{digest}`; {dataset_counts(dataset) or 'see its manifest'})"
     return REFERENCE.format(
-        max_steps=reference_steps, steps=tr["steps"], best=best,
+        command=command, dataset=where, max_steps=reference_steps, steps=tr["steps"], best=best,
         early=" (stopped early)" if tr["stopped_early"] else "",
         halvings=tr["lr_halvings"], loop_min=tr["train_seconds"] / 60, cmd_min=train_min,
         cpu_min=tm["cpu"]["train"] / 60, sps=tr["steps_per_s"], samples=tr["samples_per_s"],
@@ -419,7 +430,7 @@ def write_doc(a: argparse.Namespace, todo: Sequence[Run], commit: str | None = N
         vln_seen=a.steps * a.batch, streams=a.streams, eval_every=a.eval_every, seeds_1=a.seeds - 1,
         vseeds_1=a.variant_seeds - 1, sseeds_1=a.scarce_seeds - 1,
         max_steps=a.max_steps, table=table, diffs=diffs,
-        reference=reference_section(a.out, a.reference_steps) if a.reference_steps else "",
+        reference=reference_section(a.out, a.reference_steps, a.reference_dataset) if a.reference_steps else "",
         cmd=" ".join(["python scripts/ablation.py", *getattr(a, "argv", sys.argv[1:])]))
     a.doc.parent.mkdir(parents=True, exist_ok=True)
     tmp = a.doc.with_name(a.doc.name + ".tmp")
@@ -431,21 +442,21 @@ def write_doc(a: argparse.Namespace, todo: Sequence[Run], commit: str | None = N
 REFERENCE_MISSING = """
 ## The reference model against the goals
 
-Not measured yet: the reference run (`navida-data train` with its defaults, at most {steps} steps, then
-`eval-nav --baselines` and `eval-ids`) has not finished; the same command runs it.
+Not measured yet: the reference run (`{command}`, at most {steps} steps, then `eval-nav --baselines` and
+`eval-ids`) has not finished; the same command runs it.
 """
 
 REFERENCE = """
 ## The reference model against the goals
 
-`navida-data train` with its defaults (`vln+ids`, 16 VLN samples + 16 IDS triplets a step, learning-rate
-halving on plateaus, early stopping) on every training episode ({episodes}), at most {max_steps} steps: it took
+`{command}` (`vln+ids`, 16 VLN samples + 16 IDS triplets a step, learning-rate halving on plateaus,
+early stopping) on every training episode ({episodes}) of {dataset}, at most {max_steps} steps: it took
 {steps} steps{early} ({best}; {halvings} learning-rate halvings), {loop_min:.1f} min in the training loop and
 {cmd_min:.1f} min for the whole command (start-up and the frame cache included; {cpu_min:.1f} CPU min), at
 {sps:.2f} steps/s and {samples:.1f} samples/s; the time went to batches {data:.0f}%, optimiser steps {step:.0f}%,
 validation {val:.0f}% (training does not wait on data). Learning curves: `{curve}`. Then `eval-nav
---baselines --release-early-stop` on every `val_unseen` episode ({eval_min:.1f} min for the model and the four
-baselines) and `eval-ids` on every `val_unseen` triplet ({ids_s:.0f} s). Load average {load:.1f} at its end.
+--baselines --release-early-stop` on the ablation's `val_unseen` episodes ({eval_min:.1f} min for the model and the
+four baselines) and `eval-ids` on every `val_unseen` triplet ({ids_s:.0f} s). Load average {load:.1f} at its end.
 
 {table}
 
@@ -539,6 +550,9 @@ def parse(argv: Sequence[str]) -> argparse.Namespace:
     ap.add_argument("--doc-only", action="store_true", help="only write the doc from the finished runs' metrics")
     ap.add_argument("--dataset", type=Path)
     ap.add_argument("--pipeline", type=Path, default=ROOT / "pipelines" / "nav.toml")
+    ap.add_argument("--reference-dataset", type=Path, help="the reference model's dataset (default "
+                    "nav-large-shards, built from --reference-pipeline if absent; with --quick the ablation's)")
+    ap.add_argument("--reference-pipeline", type=Path, default=ROOT / "pipelines" / "nav-large.toml")
     ap.add_argument("--out", type=Path)
     ap.add_argument("--doc", type=Path)
     ap.add_argument("--streams", type=int, default=2)
@@ -551,6 +565,7 @@ def parse(argv: Sequence[str]) -> argparse.Namespace:
             setattr(a, k, v)
     a.out = a.out or ROOT / "runs" / ("ablation-quick" if a.quick else "ablation")
     a.dataset = a.dataset or (a.out / "quick-shards" if a.quick else ROOT / "nav-shards")
+    a.reference_dataset = a.reference_dataset or (a.dataset if a.quick else ROOT / "nav-large-shards")
     a.doc = a.doc or (a.out / "ablation.md" if a.quick else ROOT / "docs" / "ablation.md")
     a.argv = list(argv)
     return a
@@ -562,6 +577,8 @@ def setup(a: argparse.Namespace) -> None:
     if not (a.dataset / "manifest.json").exists():
         pipeline = quick_pipeline(a.pipeline, a.out / "quick.toml") if a.quick else a.pipeline
         sh([*CLI, "build", str(pipeline), "--out", str(a.dataset)], log)
+    if a.reference_steps and not (a.reference_dataset / "manifest.json").exists():
+        sh([*CLI, "build", str(a.reference_pipeline), "--out", str(a.reference_dataset)], log)
     configs = json.loads((a.dataset / "manifest.json").read_text())["stages"]
     for variant in ("noised", "mcq"):
         if f"ids_{variant}" not in configs:

@@ -160,9 +160,17 @@ def test_doc_states_the_reference_model_against_the_goals(setting):
     a, todo = setting
     text = ab.write_doc(a, todo, commit="abc1234")
     assert "## The reference model against the goals" in text and "Not measured yet" in text
+    assert a.reference_dataset == ab.ROOT / "nav-large-shards"           # its own, larger build by default
+    assert ab.parse(["--quick", "--out", str(a.out)]).reference_dataset == a.out / "quick-shards"
+    big = a.out.parent / "nav-large-shards"
+    big.mkdir()
+    (big / "manifest.json").write_text(json.dumps({"stages": {"ingest": {"counts": {"ingested": 4000}}}}))
+    a.reference_dataset = big
     _write_reference(a.out, 0.45, 20 * 60)
     text = ab.write_doc(a, todo, commit="abc1234")
     assert "Not measured yet" not in text and "it took\n4200 steps (stopped early)" in text
+    digest = __import__("hashlib").sha256((big / "manifest.json").read_bytes()).hexdigest()[:16]
+    assert f"of `nav-large-shards` (manifest hash `{digest}`; 4,000 episodes ingested)" in text
     rows = {line.split(" | ")[0]: line for line in text.splitlines() if line.startswith("| ")}
     assert rows["| model (vln+ids)"].startswith("| model (vln+ids) | 45.0 | 55.0 |")
     assert {"| oracle", "| stop", "| forward", "| random"} <= set(rows)

@@ -100,8 +100,9 @@ def sh(args: list[str], log: Path) -> float:
     return usage.ru_utime + usage.ru_stime
 
 
-def train_args(r: Run, a: argparse.Namespace, ck: Path) -> list[str]:
-    args = [*CLI, "train", str(a.dataset), "--out", str(ck), "--seed", str(r.seed), "--steps", str(a.steps),
+def train_args(r: Run, a: argparse.Namespace) -> list[str]:
+    """The ``navida-data train`` options of run ``r`` (after the dataset and ``--out``)."""
+    args = ["--seed", str(r.seed), "--steps", str(a.steps),
             "--patience", "0", "--eval-every", str(a.eval_every), "--checkpoint-every", str(a.eval_every),
             "--holdout", str(a.holdout)]
     if r.episodes is not None:
@@ -117,34 +118,39 @@ def done(out: Path, r: Run) -> bool:
     return (out / f"{r.name}.nav.json").exists() and (out / f"{r.name}.ids.json").exists()
 
 
-def do_run(r: Run, a: argparse.Namespace) -> str:
-    ck = a.out / f"{r.name}.pt"
-    log = a.out / f"{r.name}.log"
-    if done(a.out, r):
-        return f"{r.name}: done before"
+def train_and_score(name: str, a: argparse.Namespace, dataset: Path, train: list[str], nav: list[str]) -> str:
+    """Train ``OUT/NAME.pt`` (``train``: the options after the checkpoint), score it with ``eval-nav`` (``nav``: its
+    options) and ``eval-ids``, and record the wall and CPU seconds of each part in ``OUT/NAME.time.json``; a line
+    for the log (``FAILED`` when a command failed: the other runs go on, main reports it and exits non-zero)."""
+    ck, log = a.out / f"{name}.pt", a.out / f"{name}.log"
     t0 = time.monotonic()
     try:
-        cpu = {"train": sh(train_args(r, a, ck), log)}
+        cpu = {"train": sh([*CLI, "train", str(dataset), "--out", str(ck), *train], log)}
         t1 = time.monotonic()
-        cpu["eval_nav"] = sh([*CLI, "eval-nav", str(ck), str(a.dataset), "--release-early-stop", "--max-episodes",
-                              str(a.eval_episodes), "--max-steps", str(a.max_steps), "--predictions",
-                              str(a.out / f"{r.name}.nav.jsonl")], log)
+        cpu["eval_nav"] = sh([*CLI, "eval-nav", str(ck), str(dataset), "--release-early-stop", "--max-episodes",
+                              str(a.eval_episodes), "--max-steps", str(a.max_steps), *nav, "--predictions",
+                              str(a.out / f"{name}.nav.jsonl")], log)
         t2 = time.monotonic()
         # eval-ids last: its metrics file marks the run done
-        cpu["eval_ids"] = sh([*CLI, "eval-ids", str(ck), str(a.dataset), "--predictions",
-                              str(a.out / f"{r.name}.ids.jsonl")], log)
+        cpu["eval_ids"] = sh([*CLI, "eval-ids", str(ck), str(dataset), "--predictions",
+                              str(a.out / f"{name}.ids.jsonl")], log)
         t3 = time.monotonic()
-    except RuntimeError as e:             # the other runs go on; main reports it and exits non-zero
-        return f"{r.name}: FAILED: {e}"
-    times = {"train": t1 - t0, "eval_nav": t2 - t1, "eval_ids": t3 - t2, "load": os.getloadavg()[0],
-             "cpu": cpu}
-    (a.out / f"{r.name}.time.json").write_text(json.dumps(times) + "\n")
-    return (f"{r.name}: {t3 - t0:.0f} s (train {t1 - t0:.0f}, eval-nav {t2 - t1:.0f}, eval-ids {t3 - t2:.0f}); "
+    except RuntimeError as e:
+        return f"{name}: FAILED: {e}"
+    times = {"train": t1 - t0, "eval_nav": t2 - t1, "eval_ids": t3 - t2, "load": os.getloadavg()[0], "cpu": cpu}
+    (a.out / f"{name}.time.json").write_text(json.dumps(times) + "\n")
+    return (f"{name}: {t3 - t0:.0f} s (train {t1 - t0:.0f}, eval-nav {t2 - t1:.0f}, eval-ids {t3 - t2:.0f}); "
             f"{sum(cpu.values()):.0f} CPU s")
 
 
+def do_run(r: Run, a: argparse.Namespace) -> str:
+    if done(a.out, r):
+        return f"{r.name}: done before"
+    return train_and_score(r.name, a, a.dataset, train_args(r, a), [])
+
+
 def reference_done(out: Path) -> bool:
-    return all((out / f"reference.{ext}").exists() for ext in ("nav.json", "ids.json", "pt.train.json"))
+    return all((out / f"reference.{ext}").exists() for ext in ("nav.json", "ids.json", "pt.train.json", "time.json"))
 
 
 def do_reference(a: argparse.Namespace) -> str:
@@ -152,27 +158,11 @@ def do_reference(a: argparse.Namespace) -> str:
     every training episode of ``--reference-dataset``, at most ``--reference-steps`` steps; scored with the
     baselines on the first ``--eval-episodes`` val_unseen episodes (``eval-nav --baselines``: the ablation's
     episodes, the larger build starting with the ablation's) and on every val_unseen triplet (``eval-ids``)."""
-    ck, log = a.out / "reference.pt", a.out / "reference.log"
     if reference_done(a.out):
         return "reference: done before"
-    t0 = time.monotonic()
-    try:
-        data = str(a.reference_dataset)
-        cpu = {"train": sh([*CLI, "train", data, "--out", str(ck), "--steps", str(a.reference_steps),
-                            "--holdout", str(a.holdout), *REFERENCE_ARGS], log)}
-        t1 = time.monotonic()
-        cpu["eval_nav"] = sh([*CLI, "eval-nav", str(ck), data, "--baselines", "--release-early-stop", "--max-episodes",
-                              str(a.eval_episodes), "--max-steps", str(a.max_steps), "--predictions",
-                              str(a.out / "reference.nav.jsonl")], log)
-        t2 = time.monotonic()
-        cpu["eval_ids"] = sh([*CLI, "eval-ids", str(ck), data, "--predictions",
-                              str(a.out / "reference.ids.jsonl")], log)
-        t3 = time.monotonic()
-    except RuntimeError as e:
-        return f"reference: FAILED: {e}"
-    times = {"train": t1 - t0, "eval_nav": t2 - t1, "eval_ids": t3 - t2, "load": os.getloadavg()[0], "cpu": cpu}
-    (a.out / "reference.time.json").write_text(json.dumps(times) + "\n")
-    return f"reference: {t3 - t0:.0f} s (train {t1 - t0:.0f}, eval-nav {t2 - t1:.0f}, eval-ids {t3 - t2:.0f})"
+    return train_and_score("reference", a, a.reference_dataset,
+                           ["--steps", str(a.reference_steps), "--holdout", str(a.holdout), *REFERENCE_ARGS],
+                           ["--baselines"])
 
 
 def reference_section(out: Path, reference_steps: int, dataset: Path | None = None) -> str:

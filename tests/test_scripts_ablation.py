@@ -225,3 +225,35 @@ def test_the_full_ablation_runs_16_and_12_seeds_of_the_main_comparison_and_5_of_
                      ("vln+ids_noised", 100): 5, ("vln+ids_mcq", 100): 5, ("vln+ids_noised", None): 0,
                      ("vln+ids_mcq", None): 0}
     assert todo[:2] == [ab.Run(100, "vln", 0), ab.Run(100, "vln+ids", 0)]     # the main comparison first
+
+
+def test_runs_and_the_reference_call_train_eval_nav_and_eval_ids(tmp_path, monkeypatch):
+    calls: list[list[str]] = []
+
+    def fake_sh(args, log):
+        calls.append([str(x) for x in args])
+        return 1.5
+    monkeypatch.setattr(ab, "sh", fake_sh)
+    monkeypatch.setattr(ab, "REFERENCE_ARGS", ("--targets", "canonical"))
+    a = ab.parse(["--dataset", str(tmp_path / "small"), "--reference-dataset", str(tmp_path / "big"),
+                  "--out", str(tmp_path)])
+    line = ab.do_run(ab.Run(100, "vln+ids", 3), a)
+    assert "FAILED" not in line and line.endswith("4 CPU s")
+    train, nav, ids = (c[3:] for c in calls)
+    name = ab.Run(100, "vln+ids", 3).name
+    assert train[:4] == ["train", str(tmp_path / "small"), "--out", str(tmp_path / f"{name}.pt")]
+    assert "--train-episodes" in train and train[train.index("--seed") + 1] == "3"
+    assert nav[0] == "eval-nav" and "--baselines" not in nav and nav[nav.index("--max-episodes") + 1] == "120"
+    assert ids[0] == "eval-ids" and ids[2] == str(tmp_path / "small")
+    t = json.loads((tmp_path / f"{name}.time.json").read_text())
+    assert t["cpu"] == {"train": 1.5, "eval_nav": 1.5, "eval_ids": 1.5}
+    calls.clear()
+    assert ab.do_reference(a).startswith("reference: ")
+    train, nav, ids = (c[3:] for c in calls)
+    assert train[1] == str(tmp_path / "big") and train[-2:] == ["--targets", "canonical"]
+    assert "--steps" in train and train[train.index("--steps") + 1] == "8000"
+    assert "--baselines" in nav and nav[nav.index("--max-episodes") + 1] == "120" and nav[2] == str(tmp_path / "big")
+    assert ids[2] == str(tmp_path / "big")
+    for ext in ("nav.json", "ids.json", "pt.train.json"):
+        (tmp_path / f"reference.{ext}").write_text("{}")
+    assert ab.do_reference(a) == "reference: done before"

@@ -44,9 +44,12 @@ RESAMPLES = 10000
 GOALS = (("success", "SR", 0.40, 100, 1), ("ndtw", "nDTW", 0.60, 100, 1), ("ids_score", "IDS score", 0.5, 1, 3))
 """The issue's goals for the reference model: (metric, label, at least, scale, digits); and training <= 30 min."""
 GOAL_TRAIN_MIN = 30.0
-REFERENCE_ARGS: tuple[str, ...] = ()
+REFERENCE_ARGS: tuple[str, ...] = ("--targets", "canonical", "--ids-pair", "--lr-patience", "4", "--patience", "12")
 """Options of the reference model's ``navida-data train`` beyond its defaults (the ablation's runs keep the
-defaults: the comparison is between objectives, at equal settings)."""
+defaults: the comparison is between objectives, at equal settings). With 3,580 training episodes the default
+plateau rule (a halving per 2 stalled evaluations) had halved the learning rate 7 times by step 4,700 and
+stopped there; canonical targets and the pair CNN raised the IDS score from 0.18 to 0.29 and nDTW from
+58.7 to 61.3 at the defaults (SR 32.5 and 30.8, within the seeds' spread)."""
 HALF_WIDTH = 0.05          # conclusive when the SR interval excludes 0, or is narrower than +-5 points
 
 # --quick: a tiny build (24 episodes in 6 scenes, 8 of them val_unseen), 2 seeds, 30 steps, 4 eval episodes
@@ -57,8 +60,8 @@ QUICK_INGEST = {"episodes": 24, "episodes_per_scene": 4, "val_every": 3, "shards
 # episodes', sets the width of the SR interval: +-6 points at 5 seeds and 300 steps; at 500 steps +-6.1 at 7 seeds
 # and +-5.25 at 12 seeds at the scarce size, where the arms' spread is largest), 5 for each variant, every
 # val_unseen episode of pipelines/nav.toml (120);
-# the reference model at most 8,000 steps (~0.2 s a step on a free core here: under the 30 minutes of the goal)
-FULL = {"seeds": 12, "scarce_seeds": 16, "variant_seeds": 5, "reference_steps": 8000, "steps": 500, "batch": 16,
+# the reference model at most 8,500 steps (~0.18 s a step here: under the 30 minutes of the goal)
+FULL = {"seeds": 12, "scarce_seeds": 16, "variant_seeds": 5, "reference_steps": 8500, "steps": 500, "batch": 16,
         "eval_every": 100, "scarce": 100, "eval_episodes": 120, "holdout": 20, "max_steps": 500}
 
 

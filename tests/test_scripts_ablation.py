@@ -251,7 +251,7 @@ def test_runs_and_the_reference_call_train_eval_nav_and_eval_ids(tmp_path, monke
     assert ab.do_reference(a).startswith("reference: ")
     train, nav, ids = (c[3:] for c in calls)
     assert train[1] == str(tmp_path / "big") and train[-2:] == ["--targets", "canonical"]
-    assert "--steps" in train and train[train.index("--steps") + 1] == "8000"
+    assert "--steps" in train and train[train.index("--steps") + 1] == "8500"
     assert "--baselines" in nav and nav[nav.index("--max-episodes") + 1] == "120" and nav[2] == str(tmp_path / "big")
     assert ids[2] == str(tmp_path / "big")
     for ext in ("nav.json", "ids.json", "pt.train.json"):

@@ -18,6 +18,8 @@ if TYPE_CHECKING:
     from rich.progress import Progress, TaskID
     from rich.table import Table
 
+    from navida_data.train.trainer import Checkpoint as TrainedCheckpoint
+
 Checkpoint = Annotated[Path, typer.Argument(help="Checkpoint written by `navida-data train`.", show_default=False)]
 Split = Annotated[str, typer.Option("--split", help="Split to evaluate on (its scenes were never trained on).")]
 
@@ -74,7 +76,6 @@ def train(
 ) -> None:
     """Train the reference model (CPU, deterministic for a seed); run it again to resume after a kill."""
     from navida_data.train.config import ModelConfig, TrainConfig
-    from navida_data.train.trainer import timing_summary
     from navida_data.train.trainer import train as run_train
 
     cfg = TrainConfig(objective=objective, steps=steps, batch_size=batch_size, ids_ratio=ids_ratio, lr=lr,
@@ -88,6 +89,14 @@ def train(
                        on_start=lambda s: bar.update(task, completed=s),
                        on_step=lambda s, loss: bar.update(task, completed=s, loss=f"{loss:.3f}"),
                        log=console.print, cache_dir=cache_dir if cache_dir is not None else "default")
+    _report(ck, out)
+
+
+def _report(ck: TrainedCheckpoint, out: Path) -> None:
+    """The run's summary table, its learning curves (``CKPT.curve.png``) and ``CKPT.train.json`` (for scripts)."""
+    from navida_data.train.trainer import timing_summary
+
+    cfg = ck.config
     first = sum(ck.losses[:10]) / max(1, len(ck.losses[:10]))
     last = sum(ck.losses[-10:]) / max(1, len(ck.losses[-10:]))
     t = timing_summary(ck)

@@ -565,7 +565,7 @@ def parse(argv: Sequence[str]) -> argparse.Namespace:
 
 
 def setup(a: argparse.Namespace) -> None:
-    """Build the dataset (if absent) and the noised / mcq IDS variants (if absent)."""
+    """Build the dataset and the reference model's (if absent), and the noised / mcq IDS variants (if absent)."""
     log = a.out / "setup.log"
     if not (a.dataset / "manifest.json").exists():
         pipeline = quick_pipeline(a.pipeline, a.out / "quick.toml") if a.quick else a.pipeline

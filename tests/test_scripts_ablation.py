@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import shutil
 import sys
 import tomllib
 from pathlib import Path
@@ -257,3 +258,31 @@ def test_runs_and_the_reference_call_train_eval_nav_and_eval_ids(tmp_path, monke
     for ext in ("nav.json", "ids.json", "pt.train.json"):
         (tmp_path / f"reference.{ext}").write_text("{}")
     assert ab.do_reference(a) == "reference: done before"
+
+
+def test_setup_builds_what_is_missing_and_nothing_else(tmp_path, monkeypatch):
+    calls: list[list[str]] = []
+
+    def fake_sh(args, log):
+        args = [str(x) for x in args]
+        calls.append(args[3:])
+        if args[3] == "build":                      # a build writes its manifest, without the variants
+            out = Path(args[args.index("--out") + 1])
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "manifest.json").write_text(json.dumps({"stages": {"ingest": {}, "ids": {}, "vln": {}}}))
+        return 0.0
+    monkeypatch.setattr(ab, "sh", fake_sh)
+    a = ab.parse(["--dataset", str(tmp_path / "nav"), "--reference-dataset", str(tmp_path / "big"),
+                  "--out", str(tmp_path)])
+    ab.setup(a)
+    assert [c[:2] for c in calls] == [["build", str(ab.ROOT / "pipelines" / "nav.toml")],
+                                      ["build", str(ab.ROOT / "pipelines" / "nav-large.toml")],
+                                      ["build-ids", str(tmp_path / "nav")], ["build-ids", str(tmp_path / "nav")]]
+    calls.clear()
+    (tmp_path / "nav" / "manifest.json").write_text(json.dumps({"stages": {"ids_noised": {}, "ids_mcq": {}}}))
+    ab.setup(a)
+    assert calls == []                              # everything there: nothing is built again
+    shutil.rmtree(tmp_path / "big")
+    ab.setup(ab.parse(["--dataset", str(tmp_path / "nav"), "--reference-dataset", str(tmp_path / "big"),
+                       "--out", str(tmp_path), "--reference-steps", "0"]))
+    assert calls == []                              # no reference run: its dataset is not built

@@ -401,7 +401,8 @@ def write_doc(a: argparse.Namespace, todo: Sequence[Run], commit: str | None = N
         raise SystemExit(f"{a.out}: no finished run to write {a.doc} from")
     manifest = hashlib.sha256((a.dataset / "manifest.json").read_bytes()).hexdigest()[:16]
     if commit is None:               # the code the runs ran (each invocation records it), else this checkout's
-        made = sorted({i["commit"] for i in timing(a.out)["invocations"] if i.get("commit")})
+        # in the order the invocations ran (the timing file keeps them in that order), each once
+        made = list(dict.fromkeys(i["commit"] for i in timing(a.out)["invocations"] if i.get("commit")))
         commit = " and ".join(made) if made else code_commit()
     table, diffs = tables(todo, res, rng)
     invocations = timing(a.out)["invocations"]

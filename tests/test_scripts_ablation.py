@@ -189,10 +189,10 @@ def test_doc_names_the_commit_the_runs_ran(setting):
     a, todo = setting
     t = json.loads((a.out / "timing.json").read_text())
     assert all(i["commit"] for i in t["invocations"])                          # recorded by each invocation
-    for i, c in zip(t["invocations"], ("1111111", "2222222")):
+    for i, c in zip(t["invocations"], ("2222222", "1111111")):
         i["commit"] = c
     (a.out / "timing.json").write_text(json.dumps(t))
-    assert "commit 1111111 and 2222222," in ab.write_doc(a, todo)
+    assert "commit 2222222 and 1111111," in ab.write_doc(a, todo)           # in the order they ran
 
 
 def test_doc_of_an_unfinished_ablation_says_partial(setting):

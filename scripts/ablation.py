@@ -198,8 +198,8 @@ def reference_section(out: Path, reference_steps: int, dataset: Path | None = No
     share = tr["share"]
     where = "the ablation's dataset"
     if dataset is not None and (dataset / "manifest.json").exists():
-        digest = hashlib.sha256((dataset / "manifest.json").read_bytes()).hexdigest()[:16]
-        where = f"`{dataset.name}` (manifest hash `{digest}`; {dataset_counts(dataset) or 'see its manifest'})"
+        counts = dataset_counts(dataset) or "see its manifest"
+        where = f"`{dataset.name}` (manifest hash `{manifest_digest(dataset)}`; {counts})"
     return REFERENCE.format(
         command=command, dataset=where, max_steps=reference_steps, steps=tr["steps"], best=best,
         early=" (stopped early)" if tr["stopped_early"] else "",
@@ -342,6 +342,11 @@ def code_commit() -> str:
     return _git("rev-parse", "--short", "HEAD") + (" (with uncommitted changes)" if dirty else "")
 
 
+def manifest_digest(dataset: Path) -> str:
+    """The dataset's manifest hash, as ``navida_data.train.data.manifest_hash`` gives it (without importing torch)."""
+    return hashlib.sha256((dataset / "manifest.json").read_bytes()).hexdigest()[:16]
+
+
 def dataset_counts(dataset: Path) -> str:
     """'N episodes ingested' from the dataset's manifest (empty when it does not say)."""
     m = json.loads((dataset / "manifest.json").read_text())
@@ -399,7 +404,7 @@ def write_doc(a: argparse.Namespace, todo: Sequence[Run], commit: str | None = N
     res = {r: load(a.out, r) for r in todo if done(a.out, r)}
     if not res:
         raise SystemExit(f"{a.out}: no finished run to write {a.doc} from")
-    manifest = hashlib.sha256((a.dataset / "manifest.json").read_bytes()).hexdigest()[:16]
+    manifest = manifest_digest(a.dataset)
     if commit is None:               # the code the runs ran (each invocation records it), else this checkout's
         # in the order the invocations ran (the timing file keeps them in that order), each once
         made = list(dict.fromkeys(i["commit"] for i in timing(a.out)["invocations"] if i.get("commit")))

@@ -138,5 +138,5 @@ def test_target_of_keeps_what_is_not_action_grammar():
     assert target_of("forward 25 cm, forward 50 cm", "canonical") == "forward 75 cm"
     assert target_of("forward 25 cm, forward 50 cm") == "forward 25 cm, forward 50 cm"
     assert target_of("B", "canonical") == "B"                       # an MCQ answer
-    with pytest.raises(ValueError, match="unknown targets"):
+    with pytest.raises(ValueError, match="'shortest' is not a valid Targets"):
         target_of("stop", "shortest")

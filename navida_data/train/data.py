@@ -37,7 +37,7 @@ from navida_data.errors import DatasetError, GrammarError
 from navida_data.reader import Decode, Reader, decode_image
 from navida_data.storage.schemas import image_bytes_array
 from navida_data.storage.shards import read_shard, write_bytes_atomic
-from navida_data.train.config import ModelConfig
+from navida_data.train.config import ModelConfig, Targets
 from navida_data.train.model import Example, ids_example, vln_example
 
 FrameKey = tuple[str, int]
@@ -142,14 +142,12 @@ def _text_input(kind: str, row: dict[str, Any]) -> str | None:
     return prompt[prompt.index("Options:"):] if "Options:" in prompt else None
 
 
-def target_of(text: str, targets: str = "release") -> str:
-    """The decoder's target for a sample's ``target_text`` (:class:`navida_data.train.config.Targets`):
-    the text itself, or (``canonical``) its atomic actions in the fewest sub-actions; a text that is not
-    action grammar (an MCQ letter) is kept."""
-    if targets == "release":
+def target_of(text: str, targets: Targets | str = Targets.release) -> str:
+    """The decoder's target for a sample's ``target_text`` (:class:`Targets`): the text itself, or
+    (``canonical``) its atomic actions in the fewest sub-actions; a text that is not action grammar (an MCQ
+    letter) is kept."""
+    if Targets(targets) == Targets.release:
         return text
-    if targets != "canonical":
-        raise ValueError(f"unknown targets {targets!r}")
     try:
         subs = parse(text)
     except GrammarError:
@@ -164,7 +162,7 @@ class TrainingData:
 
     def __init__(self, root: Path, tasks: Iterable[str], decode: Decode, split: str = "train",
                  max_episodes: int | None = None, holdout: int = 0, holdout_only: bool = False,
-                 cache_dir: Path | None = None, targets: str = "release") -> None:
+                 cache_dir: Path | None = None, targets: Targets | str = Targets.release) -> None:
         self.root = Path(root)
         self.tasks = tuple(tasks)
         reader = Reader(self.root)

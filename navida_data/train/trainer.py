@@ -232,7 +232,7 @@ def train(root: Path, out: Path, cfg: TrainConfig, on_start: Callable[[int], Non
     cache = default_cache_dir() if cache_dir == "default" else (Path(cache_dir) if cache_dir else None)
     decode = model_decode(cfg.model, cfg.interpolation)
     data = TrainingData(root, cfg.tasks, decode, cfg.split, cfg.train_episodes, cfg.holdout, cache_dir=cache,
-                        targets=cfg.targets.value)
+                        targets=cfg.targets)
     held = data.holdout
     if ck is None:
         ck = _start(data, root, cfg)
@@ -241,7 +241,7 @@ def train(root: Path, out: Path, cfg: TrainConfig, on_start: Callable[[int], Non
     val = None
     if held:
         val = _Validation(TrainingData(root, ("vln",), decode, cfg.split, None, cfg.holdout, True, cache,
-                                       cfg.targets.value), ck)
+                                       cfg.targets), ck)
     say(f"{len(data.episodes)} training episodes ({held} more held out): "
         + ", ".join(f"{n} {t}" for t, n in data.counts().items()) + f" samples, {data.num_frames} frames")
     if on_start:

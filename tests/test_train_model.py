@@ -19,6 +19,7 @@ from navida_data.train.model import (
     build_action_vocab,
     build_word_vocab,
     collate,
+    cost_volume,
     ids_example,
     text_of_tokens,
     vln_example,
@@ -145,3 +146,34 @@ def test_ids_pair_sees_current_and_goal_stacked_for_ids_only():
     assert torch.allclose(feat[2], model.pair(stacked)[0], atol=1e-5)
     model.loss(batch).backward()
     assert model.pair.proj.weight.grad is not None and model.pair.proj.weight.grad.abs().sum() > 0
+
+
+def test_cost_volume_finds_a_sideways_shift():
+    torch.manual_seed(0)
+    a = torch.randn(2, 8, 6, 20)
+    b = torch.zeros_like(a)
+    b[..., 3:] = a[..., :-3]                       # the goal view: the current one moved 3 columns right
+    vol = cost_volume(a, b, dx=5, dy=1)
+    assert vol.shape == (2, 3 * 11, 6, 20)
+    # each position's best match (where the shifted column exists) is the offset (row 0, column +3)
+    best = vol[..., 5:15].mean(dim=(2, 3)).argmax(dim=1)
+    assert best.tolist() == [1 * 11 + 5 + 3] * 2
+
+
+def test_ids_corr_sees_the_two_views_cnn_maps_for_ids_only():
+    torch.manual_seed(0)
+    cfg = ModelConfig(dim=32, word_dim=16, ids_corr=True)
+    w = build_word_vocab(["walk to the red sofa", "stop here"])
+    a = build_action_vocab([])
+    batch = collate(_examples(np.random.default_rng(2)), w, a, cfg)
+    model = NavModel(cfg, len(w), len(a))
+    assert model.corr is not None and NavModel(ModelConfig(dim=32, word_dim=16), len(w), len(a)).corr is None
+    b, v = batch["images"].shape[:2]
+    live = (torch.arange(v).unsqueeze(0) < batch["num_views"].unsqueeze(1)) & (batch["view_types"] != 0)
+    _, mid = model.image.features(batch["images"].flatten(0, 1)[live.flatten()])
+    feat = model._corr(batch, live, mid)
+    assert feat[:2].abs().sum() == 0 and feat[2].abs().sum() > 0            # VLN rows: zero; the IDS row: its pair
+    maps = model.image.features(batch["images"][2, :2])[1]                   # current, then goal
+    assert torch.allclose(feat[2], model.corr(maps[:1], maps[1:])[0], atol=1e-5)
+    model.loss(batch).backward()
+    assert model.corr.proj.weight.grad is not None and model.corr.proj.weight.grad.abs().sum() > 0

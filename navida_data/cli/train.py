@@ -62,6 +62,8 @@ def train(
     dim: Annotated[int, typer.Option("--dim", help="Width of the model's hidden states (ModelConfig.dim).")] = 128,
     ids_pair: Annotated[bool, typer.Option("--ids-pair/--no-ids-pair", help="IDS triplets also pass a CNN that sees "
                                            "the current and goal views stacked (ModelConfig.ids_pair).")] = False,
+    ids_corr: Annotated[bool, typer.Option("--ids-corr/--no-ids-corr", help="IDS triplets also pass a cost volume "
+                                           "of the two views' CNN maps (ModelConfig.ids_corr).")] = False,
     history_grad: Annotated[bool, typer.Option("--history-grad/--no-history-grad", help="The CNN's gradient flows "
                                                "through the history views too (ModelConfig.history_grad; "
                                                "about twice the cost of a step).")] = False,
@@ -82,6 +84,7 @@ def train(
                       eval_every=eval_every, holdout=holdout, patience=patience, seed=seed, ids_config=ids_config,
                       checkpoint_every=checkpoint_every, train_episodes=train_episodes, schedule=schedule,
                       lr_patience=lr_patience, targets=targets, model=ModelConfig(dim=dim, ids_pair=ids_pair,
+                                                                          ids_corr=ids_corr,
                                                                           history_grad=history_grad))
     with _progress(f"train {objective.value}", loss=True) as bar:
         task = bar.add_task("train", total=steps, loss="-")

@@ -17,7 +17,9 @@ class ModelConfig:
     (8 history + current); max_target_tokens: decoding length limit, ``<eos>`` included; history_grad:
     whether the CNN's gradient flows through the history views too (twice the cost); ids_pair: IDS
     samples also pass a second CNN that sees the current and the goal view stacked channel-wise (early
-    fusion: the relative pose from pixel differences), its feature added to the fused context."""
+    fusion: the relative pose from pixel differences), its feature added to the fused context; ids_corr: IDS
+    samples also pass a cost volume of the shared CNN's stride-4 maps of the two views
+    (:class:`navida_data.train.model.CorrEncoder`), its feature added to the fused context."""
 
     image_w: int = 64
     image_h: int = 48
@@ -27,6 +29,7 @@ class ModelConfig:
     max_target_tokens: int = 16
     history_grad: bool = False
     ids_pair: bool = False
+    ids_corr: bool = False
 
     def __post_init__(self) -> None:
         if self.image_w < 16 or self.image_h < 16 or self.image_w % 16 or self.image_h % 16:

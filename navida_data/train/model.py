@@ -127,7 +127,46 @@ class ImageEncoder(nn.Module):
         self.norm = nn.LayerNorm(cfg.dim)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.features(images)[0]
+
+    def features(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The (B, dim) feature and the (B, 32, H / 4, W / 4) map after the second convolution."""
         x = (images.float() / 255.0 - 0.5) / 0.25
+        mid = self.conv[:6](x)
+        out = torch.relu(self.norm(self.proj(self.conv[6:](mid).flatten(1))))
+        return out, mid
+
+
+CORR_DX, CORR_DY = 8, 2
+"""Displacements of the cost volume (``ModelConfig.ids_corr``), in columns and rows of the stride-4 map: at
+64 px and a 90-degree field of view a column is about 5.6 degrees of turn, so +-8 covers +-45 degrees."""
+
+
+def cost_volume(a: torch.Tensor, b: torch.Tensor, dx: int = CORR_DX, dy: int = CORR_DY) -> torch.Tensor:
+    """(B, (2 dy + 1)(2 dx + 1), H, W): the correlation of ``a`` at each position with ``b`` displaced by every
+    (row, column) offset up to (dy, dx), over channels and scaled by 1 / sqrt(C); ``b`` zero beyond its edge."""
+    _, c, h, w = a.shape
+    padded = nn.functional.pad(b, (dx, dx, dy, dy))
+    out = [(a * padded[:, :, i:i + h, j:j + w]).sum(1) for i in range(2 * dy + 1) for j in range(2 * dx + 1)]
+    return torch.stack(out, dim=1) / c ** 0.5
+
+
+class CorrEncoder(nn.Module):
+    """The IDS pair's motion feature from the shared CNN's stride-4 maps of the current and goal views: their
+    cost volume (:func:`cost_volume`), the current map and the difference, two stride-2 convolutions, a
+    linear layer and a layer norm -> (B, dim). A turn shifts the view sideways and a forward step expands it,
+    which the volume shows directly, where the stacked-image CNN (``ids_pair``) must learn it from pixels."""
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        n = (2 * CORR_DX + 1) * (2 * CORR_DY + 1) + 2 * 32
+        self.conv = nn.Sequential(nn.Conv2d(n, 64, 3, stride=2, padding=1), nn.GroupNorm(8, 64), nn.ReLU(),
+                                  nn.Conv2d(64, 64, 3, stride=2, padding=1), nn.GroupNorm(8, 64), nn.ReLU())
+        self.proj = nn.Linear(64 * (cfg.image_h // 16) * (cfg.image_w // 16), cfg.dim)
+        self.norm = nn.LayerNorm(cfg.dim)
+
+    def forward(self, current: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        x = torch.cat([cost_volume(current, goal), current, goal - current], dim=1)
         return torch.relu(self.norm(self.proj(self.conv(x).flatten(1))))
 
 
@@ -160,7 +199,8 @@ class NavModel(nn.Module):
         self.query = nn.Linear(2 * d, d)
         self.task = nn.Embedding(len(TASKS), d)
         self.pair = ImageEncoder(cfg, channels=6) if cfg.ids_pair else None
-        self.fuse = nn.Sequential(nn.Linear((5 if cfg.ids_pair else 4) * d, d), nn.Tanh())
+        self.corr = CorrEncoder(cfg) if cfg.ids_corr else None
+        self.fuse = nn.Sequential(nn.Linear((4 + cfg.ids_pair + cfg.ids_corr) * d, d), nn.Tanh())
         self.tokens = nn.Embedding(n_actions, e, padding_idx=0)
         self.decoder = nn.GRU(e + d, d, batch_first=True)
         self.out = nn.Linear(d, n_actions)
@@ -178,7 +218,8 @@ class NavModel(nn.Module):
         feats = torch.zeros(b, v, self.cfg.dim)
         flat = images.flatten(0, 1)
         live = (real & ~hist).flatten()
-        feats = feats.masked_scatter(live.view(b, v, 1), self.image(flat[live]))
+        encoded, mid = self.image.features(flat[live])
+        feats = feats.masked_scatter(live.view(b, v, 1), encoded)
         if bool(hist.any()):
             with torch.set_grad_enabled(torch.is_grad_enabled() and self.cfg.history_grad):
                 past = self.image(flat[hist.flatten()])
@@ -197,7 +238,21 @@ class NavModel(nn.Module):
         parts = [h_views, h_attn, h_mean, task]
         if self.pair is not None:
             parts.append(self._pair(batch))
+        if self.corr is not None:
+            parts.append(self._corr(batch, live.view(b, v), mid))
         return self.fuse(torch.cat(parts, dim=1))
+
+    def _corr(self, batch: dict[str, torch.Tensor], live: torch.Tensor, mid: torch.Tensor) -> torch.Tensor:
+        """(B, dim): :class:`CorrEncoder`'s feature of each IDS sample's current and goal maps (``mid``: the maps
+        of the ``live`` views, in order); zero for VLN samples."""
+        assert self.corr is not None
+        out = torch.zeros(live.shape[0], self.cfg.dim)
+        ids = batch["task"] == TASKS.index("ids")
+        if bool(ids.any()):
+            maps = torch.zeros(*live.shape, *mid.shape[1:])
+            maps[live] = mid
+            out = out.masked_scatter(ids.unsqueeze(1), self.corr(maps[ids, 0], maps[ids, 1]))
+        return out
 
     def _pair(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         """(B, dim): the pair CNN's feature of each IDS sample's (current, goal) views stacked channel-wise;

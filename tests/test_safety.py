@@ -698,6 +698,15 @@ def _state(pid: int) -> str:
         return "gone"
 
 
+def _wait_gone(pid: int, seconds: float) -> None:
+    """Return once ``pid`` is gone (or a zombie), or after ``seconds``."""
+    import time
+
+    deadline = time.monotonic() + seconds
+    while _state(pid) not in ("gone", "Z") and time.monotonic() < deadline:
+        time.sleep(0.1)
+
+
 def _kill_quietly(pid: int) -> None:
     import signal
 
@@ -733,7 +742,7 @@ def test_the_ray_reaper_stops_what_the_driver_started_before_ray_init_returned(t
         child = int(pidfile.read_text())
         driver.send_signal(signal.SIGKILL)
         driver.wait()
-        time.sleep(5)
+        _wait_gone(child, 5.0)
         assert _state(child) in ("gone", "Z"), _state(child)
     finally:
         driver.kill()
@@ -777,7 +786,7 @@ def test_the_ray_reaper_stops_an_orphaned_descendant_that_does_not_show_the_mark
         os.kill(raylet_pid, signal.SIGKILL)  # the agent is an orphan now
         driver.send_signal(signal.SIGKILL)
         driver.wait()
-        time.sleep(5)
+        _wait_gone(agent, 5.0)
         assert _state(agent) in ("gone", "Z"), _state(agent)
     finally:
         driver.kill()

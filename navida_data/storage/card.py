@@ -187,7 +187,9 @@ def card_text(m: Manifest, shard_split: dict[int, str] | None = None) -> str:
     import yaml
 
     split_of = shard_split or {}
-    meta = yaml.dump(card_metadata(m, split_of), sort_keys=False, allow_unicode=True).strip()
+    # libyaml's emitter where PyYAML has it (the same text, about 10x less CPU: the card is written per stage)
+    dumper = getattr(yaml, "CDumper", yaml.Dumper)
+    meta = yaml.dump(card_metadata(m, split_of), Dumper=dumper, sort_keys=False, allow_unicode=True).strip()
     ingest = m["stages"].get("ingest")
     counts = ingest["counts"] if ingest else {}
     rows = {t: sum(f["rows"] for f in stage_files(m, s, t))

@@ -453,6 +453,84 @@ def bench_scaling_balanced(ctx: Context) -> list[Result]:
     ]
 
 
+_WARM = r"""
+import json, os, resource, shutil, sys, time
+from pathlib import Path
+from navida_data.cli.main import NoPandas
+sys.meta_path.insert(0, NoPandas("bench"))  # as the CLI runs its stages
+os.environ["NAVIDA_NO_PROGRESS"] = "1"
+import navida_data.stages.runner as runner
+from navida_data.core.hpac import HPACConfig
+from navida_data.engine import LocalEngine
+from navida_data.stages.chunk import run_chunk
+from navida_data.stages.ids import IDSConfig, run_build_ids
+from navida_data.stages.vln import VLNConfig, run_build_vln
+
+base, work, rounds = Path(sys.argv[1]), Path(sys.argv[2]), int(sys.argv[3])
+job_of, jobs = runner._run_job, []
+
+def timed(job):  # in whichever process runs the job (forked workers see this module's attribute)
+    r0, c0 = resource.getrusage(resource.RUSAGE_SELF), time.process_time()
+    rec = job_of(job)
+    r1 = resource.getrusage(resource.RUSAGE_SELF)
+    return {**rec, "_bench": (time.process_time() - c0, r1.ru_minflt - r0.ru_minflt)}
+
+def collect(results):
+    for rec in results:
+        jobs.append(rec.pop("_bench"))
+        yield rec
+
+runner._run_job = timed
+run_jobs = runner.run_jobs
+def counted(todo, engine, desc, known=None, show_empty=True):
+    class E:
+        def map(self, fn, js):
+            return collect(engine.map(fn, js))
+    return run_jobs(todo, E(), desc, known, show_empty)
+runner.run_jobs = counted
+out = {1: [], 2: []}
+for r in range(rounds + 1):  # round 0 warms this process's imports and allocator
+    for w in (1, 2):
+        shutil.rmtree(work, ignore_errors=True)
+        shutil.copytree(base, work)
+        jobs.clear()
+        eng, t = LocalEngine(w), time.perf_counter()
+        run_chunk(work, HPACConfig(), eng)
+        run_build_ids(work, IDSConfig(), eng)
+        run_build_vln(work, VLNConfig(), eng)
+        if r:
+            out[w].append((time.perf_counter() - t, sum(c for c, _ in jobs), sum(f for _, f in jobs)))
+shutil.rmtree(work, ignore_errors=True)
+print(json.dumps(out))
+"""
+"""3e's probe: the three sample stages in one process whose modules are imported, 1 worker against 2."""
+
+
+def bench_scaling_warm(ctx: Context) -> list[Result]:
+    """3e: 3d's two equal shards, the three sample stages in ONE process that has imported everything (no
+    start-up in the figure), 1 worker against 2; with the jobs' own CPU seconds and minor page faults
+    (``ru_minflt``), summed over the six jobs, to show what a fresh worker process costs each job."""
+    n = 300 if ctx.quick else 1800
+    half = (n + 1) // 2
+    base = ctx.tmp / f"warm-{n}"
+    _ingest(ctx, n, 1, base, "local", "--shard-episodes", half)
+    p = subprocess.run([sys.executable, "-c", _WARM, str(base), str(ctx.tmp / f"warm-{n}-run"), "3"], cwd=ROOT,
+                       capture_output=True, text=True, env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
+    shutil.rmtree(base)
+    if p.returncode != 0:
+        raise RuntimeError(p.stderr.strip()[-2000:])
+    got = {int(k): v for k, v in json.loads(p.stdout.strip().splitlines()[-1]).items()}
+    best = {w: min(v) for w, v in got.items()}   # the round with the least wall time
+    ratio = best[1][0] / best[2][0]
+    return [Result(f"3e. sample building scaling {n} episodes in 2 equal shards, one warm process", ratio, "x",
+                   "1 worker (s)", best[1][0], ratio, ">= 1.7x", ratio >= 1.7,
+                   note=f"chunk + build-ids + build-vln in a process that has imported them, least of 3 rounds: "
+                        f"1 worker {best[1][0]:.2f} s wall, its 6 jobs {best[1][1]:.2f} CPU s and "
+                        f"{best[1][2]:,} minor page faults; 2 workers {best[2][0]:.2f} s wall, the same jobs "
+                        f"{best[2][1]:.2f} CPU s and {best[2][2]:,} faults (forked workers fault in each job's "
+                        f"working set afresh)")]
+
+
 def bench_ray(ctx: Context) -> list[Result]:
     """4: the same build (ingest + chunk + build-ids + build-vln) on Ray and on local, 2 CPUs each."""
     try:
@@ -618,5 +696,5 @@ def bench_extrapolation(ctx: Context) -> list[Result]:
     return out
 
 
-BENCHMARKS = [bench_ingest, bench_samples, bench_scaling_balanced, bench_ray, bench_ray_long, bench_hpac,
-              bench_extrapolation]
+BENCHMARKS = [bench_ingest, bench_samples, bench_scaling_balanced, bench_scaling_warm, bench_ray, bench_ray_long,
+              bench_hpac, bench_extrapolation]

@@ -132,14 +132,19 @@ def test_weighted_first_token_and_padding():
     assert torch.equal(num2[[0, 2]], num[[0, 2]]) and same
 
 
-def test_ids_pair_sees_current_and_goal_stacked_for_ids_only():
+def _small_model(**options: bool) -> tuple[dict[str, torch.Tensor], NavModel, NavModel]:
+    """The three examples' batch, a small model with ``options`` and the same model without them."""
     torch.manual_seed(0)
-    cfg = ModelConfig(dim=32, word_dim=16, ids_pair=True)
+    cfg = ModelConfig(dim=32, word_dim=16, **options)
     w = build_word_vocab(["walk to the red sofa", "stop here"])
     a = build_action_vocab([])
     batch = collate(_examples(np.random.default_rng(2)), w, a, cfg)
-    model = NavModel(cfg, len(w), len(a))
-    assert model.pair is not None and NavModel(ModelConfig(dim=32, word_dim=16), len(w), len(a)).pair is None
+    return batch, NavModel(cfg, len(w), len(a)), NavModel(ModelConfig(dim=32, word_dim=16), len(w), len(a))
+
+
+def test_ids_pair_sees_current_and_goal_stacked_for_ids_only():
+    batch, model, plain = _small_model(ids_pair=True)
+    assert model.pair is not None and plain.pair is None
     feat = model._pair(batch)
     assert feat[:2].abs().sum() == 0 and feat[2].abs().sum() > 0            # VLN rows: zero; the IDS row: its pair
     stacked = batch["images"][2, :2].flatten(0, 1).unsqueeze(0)              # (1, 6, H, W): current, then goal
@@ -161,13 +166,8 @@ def test_cost_volume_finds_a_sideways_shift():
 
 
 def test_ids_corr_sees_the_two_views_cnn_maps_for_ids_only():
-    torch.manual_seed(0)
-    cfg = ModelConfig(dim=32, word_dim=16, ids_corr=True)
-    w = build_word_vocab(["walk to the red sofa", "stop here"])
-    a = build_action_vocab([])
-    batch = collate(_examples(np.random.default_rng(2)), w, a, cfg)
-    model = NavModel(cfg, len(w), len(a))
-    assert model.corr is not None and NavModel(ModelConfig(dim=32, word_dim=16), len(w), len(a)).corr is None
+    batch, model, plain = _small_model(ids_corr=True)
+    assert model.corr is not None and plain.corr is None
     b, v = batch["images"].shape[:2]
     live = (torch.arange(v).unsqueeze(0) < batch["num_views"].unsqueeze(1)) & (batch["view_types"] != 0)
     _, mid = model.image.features(batch["images"].flatten(0, 1)[live.flatten()])

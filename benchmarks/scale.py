@@ -449,7 +449,8 @@ def bench_scaling_balanced(ctx: Context) -> list[Result]:
                "1 worker (s)", build[1][0], rb, ">= 1.7x", rb >= 1.7,
                note=f"--shard-episodes {half}, the sample stages inside `build`: 1 worker {build[1][0]:.2f} s wall / "
                     f"{build[1][1]:.2f} s CPU, 2 workers {build[2][0]:.2f} s wall / {build[2][1]:.2f} s CPU (least of "
-                    f"{BALANCED_ROUNDS}; the 2-worker CPU is this process's and its finished workers')"),
+                    f"{BALANCED_ROUNDS}; the CPU is this process's and its finished workers': build keeps its "
+                    "workers until it ends, so theirs is not in the 2-worker figure)"),
     ]
 
 

@@ -170,12 +170,20 @@ def _worker_died(procs: dict[int, Any], slots: Any, jobs: dict[int, Any]) -> Wor
 
 
 class LocalEngine:
-    """A process pool on this machine (fork where available); ``workers <= 1`` runs in-process."""
+    """A process pool on this machine (fork where available); ``workers <= 1`` runs in-process.
+
+    Each :meth:`map` starts its pool and joins it before it returns, unless ``keep``: then a map that ends
+    cleanly leaves the pool's workers running for the next map of the same size, until :meth:`close` (a
+    build's stages share warm workers: a fresh worker faults in each job's memory afresh, which costs a
+    1,800-episode sample stage about a third of what the second worker gives; ``benchmarks/`` 3e). Whoever
+    keeps a pool closes it before releasing the dataset's lock: the workers inherit its descriptor."""
 
     name = "local"
 
-    def __init__(self, workers: int = 0) -> None:
+    def __init__(self, workers: int = 0, keep: bool = False) -> None:
         self.workers = workers if workers > 0 else default_workers()
+        self.keep = keep
+        self._pool: tuple[ProcessPoolExecutor, Any, int] | None = None
 
     def map(self, fn: Callable[[T], R], jobs: Iterable[T]) -> Iterator[R]:
         n = min(self.workers, len(jobs)) if isinstance(jobs, Sized) else self.workers
@@ -183,11 +191,29 @@ class LocalEngine:
             return (fn(j) for j in jobs)
         return self._pool_map(fn, jobs, n)
 
-    @staticmethod
-    def _pool_map(fn: Callable[[T], R], jobs: Iterable[T], n: int) -> Iterator[R]:
+    def close(self) -> None:
+        """Join a kept pool's workers (nothing to do otherwise)."""
+        if self._pool is not None:
+            pool, self._pool = self._pool[0], None
+            pool.shutdown(wait=True)
+
+    def _acquire(self, n: int) -> tuple[ProcessPoolExecutor, Any]:
+        if self._pool is not None and self._pool[2] == n:
+            pool, slots, _ = self._pool
+            with slots.get_lock():
+                for i in range(len(slots)):
+                    slots[i] = 0
+            return pool, slots
+        self.close()
         ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else mp.get_context("spawn")
         slots = ctx.Array("q", 4 * n)
         pool = ProcessPoolExecutor(n, mp_context=ctx, initializer=_worker_init, initargs=(os.getpid(), slots))
+        if self.keep:
+            self._pool = (pool, slots, n)
+        return pool, slots
+
+    def _pool_map(self, fn: Callable[[T], R], jobs: Iterable[T], n: int) -> Iterator[R]:
+        pool, slots = self._acquire(n)
         window: deque[tuple[int, Future[R]]] = deque()
         in_flight: dict[int, T] = {}
         clean = False
@@ -215,7 +241,10 @@ class LocalEngine:
             # join the pool here (not from a garbage-collector pass in another thread)
             for _, f in window:
                 f.cancel()
-            pool.shutdown(wait=True, cancel_futures=not clean)
+            if not (clean and self._pool is not None and self._pool[0] is pool):
+                if self._pool is not None and self._pool[0] is pool:
+                    self._pool = None
+                pool.shutdown(wait=True, cancel_futures=not clean)
 
 
 class RayEngine:

@@ -63,6 +63,25 @@ def test_the_engine_argument_is_the_one_every_stage_takes(tmp_path: Path) -> Non
     assert keys[0] == keys[1] == keys[2]
 
 
+def test_a_builds_stages_share_its_workers_and_the_lock_is_free_when_it_returns(tmp_path: Path) -> None:
+    import multiprocessing as mp
+
+    from navida_data.pipeline import load_pipeline
+    from navida_data.stages.build import run_pipeline
+    from navida_data.storage.dataset_dir import dataset_lock
+
+    p = tmp_path / "p.toml"
+    p.write_text(PIPELINE)
+    workers: dict[str, set[int]] = {}
+    run_pipeline(load_pipeline(p), tmp_path / "d", engine=2,
+                 on_stage=lambda s, entry, resumed: workers.setdefault(s, {c.pid for c in mp.active_children()}))
+    assert len(workers["ingest"]) == 2 and workers["ingest"] == workers["chunk"] == workers["ids"] == workers["vln"]
+    assert mp.active_children() == []                  # joined before the build returned
+    with dataset_lock(tmp_path / "d"):                 # no worker holds the writer lock's descriptor
+        pass
+    assert (tmp_path / "d" / "vln").is_dir()
+
+
 def test_too_many_rejects_reports_the_ingest_entry_then_raises(tmp_path: Path) -> None:
     ann = tmp_path / "a.jsonl"
     ann.write_text('{"episode_id": "1", "video_id": "v", "instruction": "go", "actions": [9]}\n')

@@ -58,6 +58,29 @@ def test_a_failing_job_stops_the_pool_before_the_error_reaches_the_caller():
     assert mp.active_children() == []
 
 
+def pid_of(_: int) -> int:
+    time.sleep(0.02)
+    return os.getpid()
+
+
+def test_a_kept_pool_serves_the_next_map_until_closed_and_an_error_drops_it():
+    eng = LocalEngine(2, keep=True)
+    first = set(eng.map(pid_of, range(6)))
+    assert len(first) == 2 and os.getpid() not in first
+    assert {p.pid for p in mp.active_children()} >= first            # still running between maps
+    assert set(eng.map(pid_of, range(6))) == first                    # the same warm workers
+    with pytest.raises(InputError, match="bad on purpose"):
+        list(eng.map(fail_at_3, range(40)))
+    assert mp.active_children() == []                                  # an error joins the kept pool too
+    again = set(eng.map(pid_of, range(6)))
+    assert again.isdisjoint(first)
+    eng.close()
+    assert mp.active_children() == []
+    plain = LocalEngine(2)                                             # the default: joined after each map
+    list(plain.map(pid_of, range(4)))
+    assert mp.active_children() == []
+
+
 def navida_input(root: Path, n: int = 12, bad: int = 5) -> NavidaSource:
     """A NaVIDA-layout input of ``n`` small episodes; episode ``bad`` has too few frames."""
     lines = [navida_line(f"e{i}", f"v{i}", [1, 2, 1, 0]) for i in range(n)]

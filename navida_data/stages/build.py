@@ -9,11 +9,12 @@ rejected, before the error propagates.
 
 from __future__ import annotations
 
+from contextlib import closing, nullcontext
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from navida_data.engine import EngineConfig, EngineLike, make_engine
+from navida_data.engine import EngineConfig, EngineLike, LocalEngine, make_engine
 from navida_data.stages.chunk import run_chunk
 from navida_data.stages.ids import run_build_ids
 from navida_data.stages.ingest import IngestResult, OnStage, ingest_stage
@@ -46,13 +47,16 @@ def run_pipeline(pl: Pipeline, out: Path, overwrite: bool = False, engine: Engin
     number of local processes, as every stage takes; default: the pipeline's ``[engine]``). A rerun
     resumes each stage where it stopped."""
     eng = make_engine(pl.engine if engine is None else engine)
+    if isinstance(eng, LocalEngine) and eng is not engine:  # made here: its workers stay warm across stages
+        eng.keep = True
 
     def done(stage: str, entry: StageResult) -> None:
         result.stages[stage] = entry
         if on_stage is not None:
             on_stage(stage, entry, entry["resumed_shards"])
 
-    with writing(out, overwrite):  # one writer lock for every stage
+    # one writer lock for every stage; a kept pool is joined before the lock is released (its workers hold it)
+    with writing(out, overwrite), (closing(eng) if isinstance(eng, LocalEngine) else nullcontext()):
         result = BuildResult(ingest_stage(pl.source, out, pl.ingest, overwrite, eng, on_stage))
         done("chunk", run_chunk(out, pl.chunk, eng))
         if pl.ids is not None:

@@ -241,8 +241,9 @@ class LocalEngine:
             # join the pool here (not from a garbage-collector pass in another thread)
             for _, f in window:
                 f.cancel()
-            if not (clean and self._pool is not None and self._pool[0] is pool):
-                if self._pool is not None and self._pool[0] is pool:
+            kept = self._pool is not None and self._pool[0] is pool
+            if not (clean and kept):  # a kept pool stays up only after a clean map
+                if kept:
                     self._pool = None
                 pool.shutdown(wait=True, cancel_futures=not clean)
 

@@ -132,10 +132,10 @@ def test_weighted_first_token_and_padding():
     assert torch.equal(num2[[0, 2]], num[[0, 2]]) and same
 
 
-def _small_model(**options: bool) -> tuple[dict[str, torch.Tensor], NavModel, NavModel]:
+def _small_model(**options: object) -> tuple[dict[str, torch.Tensor], NavModel, NavModel]:
     """The three examples' batch, a small model with ``options`` and the same model without them."""
     torch.manual_seed(0)
-    cfg = ModelConfig(dim=32, word_dim=16, **options)
+    cfg = ModelConfig(dim=32, word_dim=16, **options)  # type: ignore[arg-type]
     w = build_word_vocab(["walk to the red sofa", "stop here"])
     a = build_action_vocab([])
     batch = collate(_examples(np.random.default_rng(2)), w, a, cfg)
@@ -177,3 +177,22 @@ def test_ids_corr_sees_the_two_views_cnn_maps_for_ids_only():
     assert torch.allclose(feat[2], model.corr(maps[:1], maps[1:])[0], atol=1e-5)
     model.loss(batch).backward()
     assert model.corr.proj.weight.grad is not None and model.corr.proj.weight.grad.abs().sum() > 0
+
+
+def test_corr_options_widen_the_volume_and_add_the_pooled_pixels():
+    batch, model, _ = _small_model(ids_corr=True, corr_dx=12, corr_raw=True)
+    assert model.corr is not None and model.corr.conv[0].in_channels == 5 * 25 + 2 * 32 + 6
+    b, v = batch["images"].shape[:2]
+    live = (torch.arange(v).unsqueeze(0) < batch["num_views"].unsqueeze(1)) & (batch["view_types"] != 0)
+    _, mid = model.image.features(batch["images"].flatten(0, 1)[live.flatten()])
+    feat = model._corr(batch, live, mid)
+    maps = model.image.features(batch["images"][2, :2])[1]
+    pix = (batch["images"][2, :2].float() / 255.0 - 0.5) / 0.25
+    raw = torch.nn.functional.avg_pool2d(pix, 4).flatten(0, 1).unsqueeze(0)     # current's 3 channels, then goal's
+    assert torch.allclose(feat[2], model.corr(maps[:1], maps[1:], raw)[0], atol=1e-5)
+    assert feat[:2].abs().sum() == 0
+    model.loss(batch).backward()
+    grad = model.corr.conv[0].weight.grad
+    assert grad is not None and grad[:, -6:].abs().sum() > 0                    # the pixels reach the loss
+    with pytest.raises(Exception, match="corr-dx"):
+        ModelConfig(corr_dx=16)

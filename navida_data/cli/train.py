@@ -64,6 +64,10 @@ def train(
                                            "the current and goal views stacked (ModelConfig.ids_pair).")] = False,
     ids_corr: Annotated[bool, typer.Option("--ids-corr/--no-ids-corr", help="IDS triplets also pass a cost volume "
                                            "of the two views' CNN maps (ModelConfig.ids_corr).")] = False,
+    corr_dx: Annotated[int, typer.Option("--corr-dx", help="--ids-corr: the cost volume's column offsets either "
+                                         "side (ModelConfig.corr_dx; 8 is about 45 degrees).")] = 8,
+    corr_raw: Annotated[bool, typer.Option("--corr-raw/--no-corr-raw", help="--ids-corr: its encoder also sees "
+                                           "both views' pooled pixels (ModelConfig.corr_raw).")] = False,
     history_grad: Annotated[bool, typer.Option("--history-grad/--no-history-grad", help="The CNN's gradient flows "
                                                "through the history views too (ModelConfig.history_grad; "
                                                "about twice the cost of a step).")] = False,
@@ -84,7 +88,8 @@ def train(
                       eval_every=eval_every, holdout=holdout, patience=patience, seed=seed, ids_config=ids_config,
                       checkpoint_every=checkpoint_every, train_episodes=train_episodes, schedule=schedule,
                       lr_patience=lr_patience, targets=targets, model=ModelConfig(dim=dim, ids_pair=ids_pair,
-                                                                          ids_corr=ids_corr,
+                                                                          ids_corr=ids_corr, corr_dx=corr_dx,
+                                                                          corr_raw=corr_raw,
                                                                           history_grad=history_grad))
     with _progress(f"train {objective.value}", loss=True) as bar:
         task = bar.add_task("train", total=steps, loss="-")

@@ -19,7 +19,10 @@ class ModelConfig:
     samples also pass a second CNN that sees the current and the goal view stacked channel-wise (early
     fusion: the relative pose from pixel differences), its feature added to the fused context; ids_corr: IDS
     samples also pass a cost volume of the shared CNN's stride-4 maps of the two views
-    (:class:`navida_data.train.model.CorrEncoder`), its feature added to the fused context."""
+    (:class:`navida_data.train.model.CorrEncoder`), its feature added to the fused context; corr_dx: the cost
+    volume's column offsets either side (8: about 45 degrees of turn at 64 px); corr_raw: the volume's encoder
+    also sees both views' pixels average-pooled to its map size (the distance shading that the CNN's group
+    normalisation removes)."""
 
     image_w: int = 64
     image_h: int = 48
@@ -30,12 +33,17 @@ class ModelConfig:
     history_grad: bool = False
     ids_pair: bool = False
     ids_corr: bool = False
+    corr_dx: int = 8
+    corr_raw: bool = False
 
     def __post_init__(self) -> None:
         if self.image_w < 16 or self.image_h < 16 or self.image_w % 16 or self.image_h % 16:
             raise ConfigError(f"image size must be multiples of 16 (>= 16), got {self.image_w}x{self.image_h}")
         if min(self.dim, self.word_dim, self.max_views, self.max_target_tokens) < 1:
             raise ConfigError("model sizes must be positive")
+        if not 1 <= self.corr_dx < self.image_w // 4:
+            raise ConfigError(f"--corr-dx must be in 1..{self.image_w // 4 - 1} (columns of the stride-4 map either "
+                              f"side), got {self.corr_dx}")
         if self.dim % 2:
             raise ConfigError(f"--dim must be even (the instruction encoder is a bidirectional GRU of dim / 2 a "
                               f"direction), got {self.dim}")

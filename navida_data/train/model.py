@@ -159,15 +159,19 @@ class CorrEncoder(nn.Module):
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
-        n = (2 * CORR_DX + 1) * (2 * CORR_DY + 1) + 2 * 32
+        self.dx = cfg.corr_dx
+        n = (2 * cfg.corr_dx + 1) * (2 * CORR_DY + 1) + 2 * 32 + (6 if cfg.corr_raw else 0)
         self.conv = nn.Sequential(nn.Conv2d(n, 64, 3, stride=2, padding=1), nn.GroupNorm(8, 64), nn.ReLU(),
                                   nn.Conv2d(64, 64, 3, stride=2, padding=1), nn.GroupNorm(8, 64), nn.ReLU())
         self.proj = nn.Linear(64 * (cfg.image_h // 16) * (cfg.image_w // 16), cfg.dim)
         self.norm = nn.LayerNorm(cfg.dim)
 
-    def forward(self, current: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
-        x = torch.cat([cost_volume(current, goal), current, goal - current], dim=1)
-        return torch.relu(self.norm(self.proj(self.conv(x).flatten(1))))
+    def forward(self, current: torch.Tensor, goal: torch.Tensor, raw: torch.Tensor | None = None) -> torch.Tensor:
+        """``raw``: (B, 6, H / 4, W / 4), both views' pooled pixels (``ModelConfig.corr_raw``), or None."""
+        parts = [cost_volume(current, goal, dx=self.dx), current, goal - current]
+        if raw is not None:
+            parts.append(raw)
+        return torch.relu(self.norm(self.proj(self.conv(torch.cat(parts, dim=1)).flatten(1))))
 
 
 def _last(outputs: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
@@ -251,7 +255,11 @@ class NavModel(nn.Module):
         if bool(ids.any()):
             maps = torch.zeros(*live.shape, *mid.shape[1:])
             maps[live] = mid
-            out = out.masked_scatter(ids.unsqueeze(1), self.corr(maps[ids, 0], maps[ids, 1]))
+            raw = None
+            if self.cfg.corr_raw:   # the views' pixels at the map's size, scaled as the CNN's input
+                pix = (batch["images"][ids][:, :2].flatten(0, 1).float() / 255.0 - 0.5) / 0.25
+                raw = nn.functional.avg_pool2d(pix, 4).unflatten(0, (-1, 2)).flatten(1, 2)
+            out = out.masked_scatter(ids.unsqueeze(1), self.corr(maps[ids, 0], maps[ids, 1], raw))
         return out
 
     def _pair(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:

@@ -67,6 +67,19 @@ def machine() -> str:
     return f"{n} cores ({cpu}){mem}, Python {platform.python_version()}{load}"
 
 
+def cache_bytecode(root: Path) -> str:
+    """Compile the package's modules into their ``__pycache__``, as installing it (or its first import) leaves
+    them, and say so for the results' header. Python reads cached bytecode even under
+    ``PYTHONDONTWRITEBYTECODE=1``, but does not write it: a shell with that set (this development machine's
+    is) would otherwise make every command of every start-up figure compile the package's modules again,
+    about 50 ms of CPU per process that no user's install pays."""
+    import compileall
+
+    ok = compileall.compile_dir(str(root / "navida_data"), quiet=1)
+    env = " (PYTHONDONTWRITEBYTECODE is set here)" if os.environ.get("PYTHONDONTWRITEBYTECODE") else ""
+    return f"the package's bytecode cached{env}" if ok else "the package's bytecode NOT cached (compileall failed)"
+
+
 def fmt(x: float | None) -> str:
     if x is None:
         return "-"
@@ -78,7 +91,11 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="smaller inputs (a smoke run)")
     ap.add_argument("--only", default="", help="run only benchmarks whose name starts with this")
     ap.add_argument("--no-save", action="store_true", help="do not append to benchmarks/results.md")
+    ap.add_argument("--no-bytecode", action="store_true", help="do not cache the package's bytecode first (start-up "
+                    "then includes compiling its modules wherever PYTHONDONTWRITEBYTECODE is set)")
     args = ap.parse_args()
+    bytecode = "the package's bytecode not cached first (--no-bytecode)" if args.no_bytecode else \
+        cache_bytecode(_here.parent)
     tmp = Path(tempfile.mkdtemp(prefix="navida-bench-"))
     ctx = Context(tmp=tmp, quick=args.quick, save=not args.no_save)
     results: list[Result] = []
@@ -101,7 +118,7 @@ def main() -> None:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     header = ["benchmark", "figure", "unit", "peer / limit", "peer", "ratio", "goal", "met"]
-    t = Table(title=f"navida-data benchmarks: {machine()}", title_justify="left")
+    t = Table(title=f"navida-data benchmarks: {machine()}; {bytecode}", title_justify="left")
     for h in header:
         t.add_column(h)
     rows = [[r.name, fmt(r.value), r.unit, r.peer_name, fmt(r.peer), fmt(r.ratio), r.goal,
@@ -114,7 +131,7 @@ def main() -> None:
             console.print(f"- {r.name}: {r.note}")
     if not args.no_save:
         lines = [f"\n## {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC{' (--quick)' if args.quick else ''}",
-                 "", f"Machine: {machine()}", "", "| " + " | ".join(header) + " |",
+                 "", f"Machine: {machine()}; {bytecode}", "", "| " + " | ".join(header) + " |",
                  "|" + "---|" * len(header), *("| " + " | ".join(row) + " |" for row in rows), ""]
         lines[0] = lines[0].replace("## ", "## make bench: ")
         lines += [f"- {r.name}: {r.note}" for r in results if r.note]

@@ -168,6 +168,13 @@ def do_reference(a: argparse.Namespace) -> str:
                            ["--baselines"])
 
 
+def _schedule(args: Sequence[str]) -> str:
+    """How ``navida-data train ARGS`` sets its learning rate and when it stops, in words."""
+    if "cosine" in args:
+        return "the learning rate decaying along a half cosine to zero at the last step, no early stopping"
+    return "learning-rate halving on plateaus, early stopping"
+
+
 def reference_section(out: Path, reference_steps: int, dataset: Path | None = None) -> str:
     """The reference model's figures against the issue's goals (empty until its run has finished)."""
     opts = " ".join(REFERENCE_ARGS)
@@ -202,8 +209,8 @@ def reference_section(out: Path, reference_steps: int, dataset: Path | None = No
         where = f"`{dataset.name}` (manifest hash `{manifest_digest(dataset)}`; {counts})"
     return REFERENCE.format(
         command=command, dataset=where, max_steps=reference_steps, steps=tr["steps"], best=best,
-        early=" (stopped early)" if tr["stopped_early"] else "",
-        halvings=tr["lr_halvings"], loop_min=tr["train_seconds"] / 60, cmd_min=train_min,
+        early=" (stopped early)" if tr["stopped_early"] else "", schedule=_schedule(REFERENCE_ARGS),
+        halvings="" if "cosine" in REFERENCE_ARGS else f"; {tr['lr_halvings']} learning-rate halvings", loop_min=tr["train_seconds"] / 60, cmd_min=train_min,
         cpu_min=tm["cpu"]["train"] / 60, sps=tr["steps_per_s"], samples=tr["samples_per_s"],
         data=100 * share["data"], step=100 * share["step"], val=100 * share["val"], episodes=tr["training_episodes"],
         curve=_rel(Path(tr["curve"])), eval_min=tm["eval_nav"] / 60, ids_s=tm["eval_ids"], table="\n".join(rows),
@@ -448,9 +455,9 @@ Not measured yet: the reference run (`{command}`, at most {steps} steps, then `e
 REFERENCE = """
 ## The reference model against the goals
 
-`{command}` (`vln+ids`, 16 VLN samples + 16 IDS triplets a step, learning-rate halving on plateaus,
-early stopping) on every training episode ({episodes}) of {dataset}, at most {max_steps} steps: it took
-{steps} steps{early} ({best}; {halvings} learning-rate halvings), {loop_min:.1f} min in the training loop and
+`{command}` (`vln+ids`, 16 VLN samples + 16 IDS triplets a step, {schedule}) on every training episode
+({episodes}) of {dataset}, at most {max_steps} steps: it took
+{steps} steps{early} ({best}{halvings}), {loop_min:.1f} min in the training loop and
 {cmd_min:.1f} min for the whole command (start-up and the frame cache included; {cpu_min:.1f} CPU min), at
 {sps:.2f} steps/s and {samples:.1f} samples/s; the time went to batches {data:.0f}%, optimiser steps {step:.0f}%,
 validation {val:.0f}% (training does not wait on data). Learning curves: `{curve}`. Then `eval-nav

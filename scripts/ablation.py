@@ -175,6 +175,14 @@ def _schedule(args: Sequence[str]) -> str:
     return "learning-rate halving on plateaus, early stopping"
 
 
+def _per_step(args: Sequence[str], batch: int = 32) -> str:
+    """The VLN samples and IDS triplets of a ``vln+ids`` step of ``navida-data train ARGS`` (its default batch of
+    32 and ``--ids-ratio``, 0.5 unless given), as the trainer splits the batch."""
+    ratio = float(args[list(args).index("--ids-ratio") + 1]) if "--ids-ratio" in args else 0.5
+    ids = min(batch - 1, max(1, round(batch * ratio)))
+    return f"{batch - ids} VLN samples + {ids} IDS triplets"
+
+
 def reference_section(out: Path, reference_steps: int, dataset: Path | None = None) -> str:
     """The reference model's figures against the issue's goals (empty until its run has finished)."""
     opts = " ".join(REFERENCE_ARGS)
@@ -210,7 +218,9 @@ def reference_section(out: Path, reference_steps: int, dataset: Path | None = No
     return REFERENCE.format(
         command=command, dataset=where, max_steps=reference_steps, steps=tr["steps"], best=best,
         early=" (stopped early)" if tr["stopped_early"] else "", schedule=_schedule(REFERENCE_ARGS),
-        halvings="" if "cosine" in REFERENCE_ARGS else f"; {tr['lr_halvings']} learning-rate halvings", loop_min=tr["train_seconds"] / 60, cmd_min=train_min,
+        per_step=_per_step(REFERENCE_ARGS),
+        halvings="" if "cosine" in REFERENCE_ARGS else f"; {tr['lr_halvings']} learning-rate halvings",
+        loop_min=tr["train_seconds"] / 60, cmd_min=train_min,
         cpu_min=tm["cpu"]["train"] / 60, sps=tr["steps_per_s"], samples=tr["samples_per_s"],
         data=100 * share["data"], step=100 * share["step"], val=100 * share["val"], episodes=tr["training_episodes"],
         curve=_rel(Path(tr["curve"])), eval_min=tm["eval_nav"] / 60, ids_s=tm["eval_ids"], table="\n".join(rows),
@@ -455,7 +465,7 @@ Not measured yet: the reference run (`{command}`, at most {steps} steps, then `e
 REFERENCE = """
 ## The reference model against the goals
 
-`{command}` (`vln+ids`, 16 VLN samples + 16 IDS triplets a step, {schedule}) on every training episode
+`{command}` (`vln+ids`, {per_step} a step, {schedule}) on every training episode
 ({episodes}) of {dataset}, at most {max_steps} steps: it took
 {steps} steps{early} ({best}{halvings}), {loop_min:.1f} min in the training loop and
 {cmd_min:.1f} min for the whole command (start-up and the frame cache included; {cpu_min:.1f} CPU min), at

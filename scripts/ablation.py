@@ -177,10 +177,12 @@ def _schedule(args: Sequence[str]) -> str:
 
 def _per_step(args: Sequence[str], batch: int = 32) -> str:
     """The VLN samples and IDS triplets of a ``vln+ids`` step of ``navida-data train ARGS`` (its default batch of
-    32 and ``--ids-ratio``, 0.5 unless given), as the trainer splits the batch."""
-    ratio = float(args[list(args).index("--ids-ratio") + 1]) if "--ids-ratio" in args else 0.5
-    ids = min(batch - 1, max(1, round(batch * ratio)))
-    return f"{batch - ids} VLN samples + {ids} IDS triplets"
+    32 and ``--ids-ratio``), split as the trainer splits it (:meth:`TrainConfig.counts`)."""
+    from navida_data.train.config import TrainConfig  # no torch: the CLI's own config
+
+    ratio = float(args[list(args).index("--ids-ratio") + 1]) if "--ids-ratio" in args else TrainConfig.ids_ratio
+    counts = TrainConfig(batch_size=batch, ids_ratio=ratio).counts()
+    return f"{counts['vln']} VLN samples + {counts['ids']} IDS triplets"
 
 
 def reference_section(out: Path, reference_steps: int, dataset: Path | None = None) -> str:

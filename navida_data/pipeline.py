@@ -6,7 +6,7 @@ Sections: ``[ingest]`` (``source`` plus the source's options, ``strict``,
 or ``ray``, ``workers``, ``address`` of a Ray cluster: every stage runs on it).
 Relative input paths are relative to the pipeline file.
 
-The file is checked with pydantic models in strict mode before anything runs: an unknown section
+The file is checked whole, strictly (:mod:`navida_data.core.tables`), before anything runs: an unknown section
 or key, a value of the wrong type (``embed_images = "no"``, ``workers = "two"``), out of range
 (``max_episodes = 0``, ``max_bytes = -1``), not finite, a missing required key or an input path
 that does not exist is a one-line :class:`ConfigError` naming the file, the section and key and
@@ -15,18 +15,18 @@ what was expected, e.g. ``p.toml [ingest.shards] max_bytes: expected an integer 
 Adding a key:
 
 * to a stage: add the field to its config dataclass (``HPACConfig``, ``IDSConfig``, ``VLNConfig``)
-  AND to the section's model below, with its type and constraints (``PosInt``,
-  ``Field(ge=..., le=...)``). Keys map by name; a key left out of the file keeps the dataclass
-  default (models carry no defaults of their own: ``None`` means unset). ``tests/test_pipeline.py``
+  AND to the section's :class:`~navida_data.core.tables.Table` below, with its kind and constraints
+  (``POS_INT``, ``Key("int", ge=..., le=...)``). Keys map by name; a key left out of the file keeps the
+  dataclass default (tables carry no defaults of their own). ``tests/test_pipeline.py``
   fails when a dataclass field has no key.
 * to ingest or the shard sizes: add the field to ``IngestConfig`` or ``WriterConfig`` with
   :func:`~navida_data.core.options.option` (``table="shards"`` for ``[ingest.shards]``, ``flags``
   for its ``ingest`` option): ``[ingest]``'s keys here (:data:`INGEST_FIELDS`) and every ``ingest``
   subcommand's option come from it.
-* to ``[engine]``: add it to :class:`EngineSection` and read it in :func:`load_pipeline`.
+* to ``[engine]``: add it to :data:`EngineSection` and read it in :func:`load_pipeline`.
 * to a source: add the field to its config dataclass with :func:`~navida_data.sources.options.option`
   (help, bounds, ``path="file"`` / ``"dir"`` for an input path checked to exist): the source's
-  model here (:func:`source_section`) and its ``ingest`` subcommand's option come from it.
+  keys here (:func:`source_section`) and its ``ingest`` subcommand's option come from it.
 * a new source: its config dataclass and source class in :data:`navida_data.sources.registry.SOURCES`.
 """
 
@@ -36,12 +36,11 @@ import tomllib
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
-from typing import Annotated, Any, Literal
-
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
+from typing import Any
 
 from navida_data.core.grammar import Style
 from navida_data.core.hpac import HPACConfig
+from navida_data.core.tables import Given, Key, Table, TableErrors
 from navida_data.engine import EngineConfig
 from navida_data.errors import ConfigError
 from navida_data.sources import registry
@@ -66,158 +65,73 @@ class Pipeline:
         return self.engine.workers
 
 
-PosInt = Annotated[int, Field(ge=1)]
-NonNegInt = Annotated[int, Field(ge=0)]
-Fraction = Annotated[float, Field(ge=0.0, le=1.0)]
-StyleKey = Annotated[Style, Field(strict=False)]  # TOML gives a string; strict mode would want the enum
+POS_INT = Key("int", ge=1)
+FRACTION = Key("float", ge=0.0, le=1.0)
+STYLE = Key("choice", enum=Style)  # TOML gives the value, a string
 
-
-class Section(BaseModel):
-    """A pipeline table: unknown keys are errors, types are exact (no "yes" for true, no 8.5 for 8)."""
-
-    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
-
-    def given(self) -> dict[str, Any]:
-        """The keys the file set (the others keep the config dataclass's default)."""
-        return {k: getattr(self, k) for k in self.model_fields_set}
-
-
-INGEST_FIELDS = section_fields(IngestConfig, Section)
+INGEST_FIELDS = section_fields(IngestConfig)
 """The keys of ``[ingest]`` that are ingest's, not the source's (``strict``, ``max_reject_fraction``
 and the ``[ingest.shards]`` table): derived from :class:`IngestConfig`'s options, the shard writer's
 sizes (:class:`WriterConfig`) among them."""
 
-ShardsSection: type[Section] = INGEST_FIELDS["shards"][0].__args__[0]
+ShardsSection: Table = INGEST_FIELDS["shards"].table  # type: ignore[assignment]
 """``[ingest.shards]``: ``max_episodes`` (IngestConfig) and the WriterConfig sizes."""
 
 
-class IngestSection(Section):
-    """Keys every ``[ingest]`` has, whatever the source: ``source`` and ingest's own
-    (:data:`INGEST_FIELDS`, added by :func:`source_section`)."""
-
-    source: str
-
-
 @cache
-def source_section(kind: str) -> type[IngestSection]:
-    """The model of ``[ingest]`` for source ``kind``: the keys every ``[ingest]`` has, and the
+def source_section(kind: str) -> Table:
+    """The keys of ``[ingest]`` for source ``kind``: ``source``, ingest's own (:data:`INGEST_FIELDS`) and the
     source's options, derived from its config dataclass (:mod:`navida_data.sources.options`)."""
     cls = registry.config_class(kind)
-    model = create_model(f"{cls.__name__}Section", __base__=IngestSection, source=(Literal[kind], ...),
-                         **INGEST_FIELDS, **section_fields(cls))  # type: ignore[call-overload]
-    return model  # type: ignore[no-any-return]
+    return Table(f"{cls.__name__}Section", {"source": Key("choice", choices=(kind,), required=True), **INGEST_FIELDS,
+                                             **section_fields(cls)})
 
 
-class ChunkSection(Section):
-    p: Fraction | None = None
-    n: PosInt | None = None
-    max_units: Annotated[int, Field(ge=1, le=3)] | None = None
-    seed: int | None = None
-    shared_chunking: bool | None = None
-    ids_per: Literal["record", "trajectory"] | None = None
-    generator: Literal["splitmix64", "pcg64"] | None = None
+ChunkSection = Table("ChunkSection", {
+    "p": FRACTION, "n": POS_INT, "max_units": Key("int", ge=1, le=3), "seed": Key("int"),
+    "shared_chunking": Key("bool"), "ids_per": Key("choice", choices=("record", "trajectory")),
+    "generator": Key("choice", choices=("splitmix64", "pcg64"))})
 
+IDSSection = Table("IDSSection", {
+    "embed_images": Key("bool"), "style": STYLE, "chunking": Key("str"),
+    "variant": Key("choice", choices=("plain", "mcq", "noised")), "sources": Key("list", item=Key("str")),
+    "seed": Key("int")})
 
-class IDSSection(Section):
-    embed_images: bool | None = None
-    style: StyleKey | None = None
-    chunking: str | None = None
-    variant: Literal["plain", "mcq", "noised"] | None = None
-    sources: list[str] | None = None
-    seed: int | None = None
+VLNSection = Table("VLNSection", {
+    "embed_images": Key("bool"), "style": STYLE, "history": Key("int", ge=2), "chunking": Key("str")})
 
+EngineSection = Table("EngineSection", {
+    "kind": Key("choice", choices=("local", "ray")), "workers": Key("int", ge=0),
+    "address": Key("str", min_length=1)})
 
-class VLNSection(Section):
-    embed_images: bool | None = None
-    style: StyleKey | None = None
-    history: Annotated[int, Field(ge=2)] | None = None
-    chunking: str | None = None
-
-
-class EngineSection(Section):
-    kind: Literal["local", "ray"] | None = None
-    workers: NonNegInt | None = None
-    address: Annotated[str, Field(min_length=1)] | None = None
-
-
-MixtureIngest: type[Section] = create_model("MixtureIngest", __base__=Section, **INGEST_FIELDS)  # type: ignore[call-overload]
+MixtureIngest = Table("MixtureIngest", INGEST_FIELDS)
 """``[ingest]`` of a pipeline with ``[[inputs]]``: the keys every input shares (no source)."""
 
 
-SECTIONS: dict[str, type[Section] | None] = {
+SECTIONS: dict[str, Table | None] = {
     "ingest": None, "inputs": None, "chunk": ChunkSection, "ids": IDSSection, "vln": VLNSection,
     "engine": EngineSection}
-"""The pipeline's sections (``ingest``'s model depends on its source)."""
-
-_EXPECTED = {
-    "bool_type": "expected true or false", "int_type": "expected an integer", "float_type": "expected a number",
-    "string_type": "expected a string", "list_type": "expected a list", "finite_number": "expected a finite number",
-    "int_from_float": "expected an integer", "missing": "missing; it is required",
-}
+"""The pipeline's sections (``ingest``'s keys depend on its source)."""
 
 
-_BOUNDS = {"greater_than_equal": ">=", "greater_than": ">", "less_than_equal": "<=", "less_than": "<"}
-
-
-def _describe(err: dict[str, Any], key: str, owner: type[BaseModel]) -> str:
-    """One pydantic error about ``key`` of ``owner`` as ``key: what was expected, got VALUE``."""
-    typ, ctx = err["type"], err.get("ctx") or {}
-    if typ == "extra_forbidden":
-        what = f"unknown key (allowed: {', '.join(sorted(owner.model_fields))})"
-    elif typ == "model_type":
-        what = "expected a table"
-    elif typ in _BOUNDS:
-        bound = next(iter(ctx.values()), "?")
-        what = f"expected {'an integer' if isinstance(bound, int) else 'a number'} {_BOUNDS[typ]} {bound}"
-    elif typ in ("enum", "literal_error"):
-        what = f"expected one of {ctx.get('expected', '?')}"
-    elif typ in _EXPECTED:
-        what = _EXPECTED[typ]
-    else:
-        what = str(err["msg"]).replace("Input should be", "expected")
-    if typ != "missing":
-        what += f", got {err['input']!r}"
-    return f"{key}: {what}"
-
-
-def _split_loc(model: type[BaseModel], loc: tuple[Any, ...]) -> tuple[list[str], str, type[BaseModel]]:
-    """(sub-tables, key, the model holding the key) of an error location: a key of a sub-table is
-    named with its table (``[ingest.shards] max_bytes``), a list item by index (``languages[1]``)."""
-    tables: list[str] = []
-    i = 0
-    while i < len(loc) - 1:
-        ann = model.model_fields[str(loc[i])].annotation if str(loc[i]) in model.model_fields else None
-        sub = [c for c in (ann, *getattr(ann, "__args__", ())) if isinstance(c, type) and issubclass(c, BaseModel)]
-        if not sub:
-            break
-        tables.append(str(loc[i]))
-        model = sub[0]
-        i += 1
-    key = str(loc[i]) + "".join(f"[{x}]" if isinstance(x, int) else f".{x}" for x in loc[i + 1:])
-    return tables, key, model
-
-
-def _validate(model: type[Section], doc: Any, path: Path, section: str) -> Section:
+def _validate(model: Table, doc: Any, path: Path, section: str) -> Given:
     if not isinstance(doc, dict):
         raise ConfigError(f"{path} [{section}]: expected a table, got {doc!r}")
     try:
-        return model.model_validate(doc)
-    except ValidationError as e:
-        parts = []
-        for err in e.errors():
-            tables, key, owner = _split_loc(model, tuple(err["loc"]))
-            parts.append(f"[{'.'.join([section, *tables])}] {_describe(dict(err), key, owner)}")
+        return model.check(doc)
+    except TableErrors as e:
+        parts = [f"[{'.'.join([section, *p.tables])}] {p.key}: {p.what}" for p in e.problems]
         raise ConfigError(f"{path} " + "; ".join(parts)) from None
 
 
-def _check_paths(sec: IngestSection, path: Path, section: str) -> None:
+def _check_paths(sec: Given, path: Path, section: str) -> None:
     kind = str(sec.source)
     for key, what, p in check_paths(registry.config_class(kind), sec.given(), path.parent):
         raise ConfigError(f"{path} [{section}] {key}: no such {'file' if what == 'file' else 'directory'} "
                           f"{getattr(sec, key)!r} (resolved relative to the pipeline file: {p})")
 
 
-def _build(cls: type, sec: Section | None, path: Path, section: str, **extra: Any) -> Any:
+def _build(cls: type, sec: Given | None, path: Path, section: str, **extra: Any) -> Any:
     """The config dataclass of a validated section (its own checks, if any fail, named likewise)."""
     try:
         return cls(**(sec.given() if sec is not None else {}), **extra)
@@ -225,7 +139,7 @@ def _build(cls: type, sec: Section | None, path: Path, section: str, **extra: An
         raise ConfigError(f"{path} [{section}]: {e}") from None
 
 
-def _ingest(doc: Any, path: Path, section: str = "ingest") -> IngestSection:
+def _ingest(doc: Any, path: Path, section: str = "ingest") -> Given:
     if not isinstance(doc, dict):
         raise ConfigError(f"{path} [{section}]: expected a table, got {doc!r}")
     kind = doc.get("source")
@@ -235,7 +149,6 @@ def _ingest(doc: Any, path: Path, section: str = "ingest") -> IngestSection:
     if kind not in registry.SOURCES:
         raise ConfigError(f"{path} [{section}] source: unknown source {kind!r}; known: {list(registry.KNOWN)}")
     sec = _validate(source_section(kind), doc, path, section)
-    assert isinstance(sec, IngestSection)
     _check_paths(sec, path, section)
     return sec
 
@@ -244,18 +157,18 @@ SHARED_INGEST_KEYS = frozenset(INGEST_FIELDS)
 """Keys of ``[ingest]`` that are not the source's: with ``[[inputs]]`` they stay in ``[ingest]``."""
 
 
-def _source_spec(sec: IngestSection) -> dict[str, Any]:
+def _source_spec(sec: Given) -> dict[str, Any]:
     """The source's options of a validated ``[ingest]`` (or ``[[inputs]]``) table: all but the
     shared keys and ``source``."""
     return {k: v for k, v in sec.given().items() if k not in SHARED_INGEST_KEYS and k != "source"}
 
 
-def _ingest_values(sec: Section) -> dict[str, Any]:
+def _ingest_values(sec: Given) -> dict[str, Any]:
     """Ingest's option values by key from a validated ``[ingest]``: its own keys and its tables' keys."""
     out: dict[str, Any] = {}
     for k, v in sec.given().items():
         if k in SHARED_INGEST_KEYS:
-            out.update(v.given() if isinstance(v, Section) else {k: v})
+            out.update(v.given() if isinstance(v, Given) else {k: v})
     return out
 
 
@@ -310,9 +223,9 @@ def load_pipeline(path: Path) -> Pipeline:
     mixture = "inputs" in doc
     if mixture and isinstance(doc.get("ingest"), dict) and "source" in doc["ingest"]:
         raise ConfigError(f"{path} [ingest] source: a pipeline with [[inputs]] names each input's source there")
-    ing: IngestSection | Section = (_validate(MixtureIngest, doc.get("ingest", {}), path, "ingest") if mixture
+    ing = (_validate(MixtureIngest, doc.get("ingest", {}), path, "ingest") if mixture
                                     else _ingest(doc["ingest"], path))
-    secs: dict[str, Section | None] = {}
+    secs: dict[str, Given] = {}
     for name, model in SECTIONS.items():
         if model is not None and name in doc:
             secs[name] = _validate(model, doc[name], path, name)
@@ -321,7 +234,6 @@ def load_pipeline(path: Path) -> Pipeline:
     if mixture:
         source = _inputs(doc["inputs"], path)
     else:
-        assert isinstance(ing, IngestSection)
         source = registry.make(ing.source, _source_spec(ing), f"{path} [ingest]", path.parent)
     chunk = _build(HPACConfig, secs.get("chunk"), path, "chunk")
     ids = _build(IDSConfig, secs["ids"], path, "ids") if "ids" in secs else None

@@ -125,21 +125,21 @@ def test_every_config_field_has_a_pipeline_key():
     pairs = [(pl.HPACConfig, pl.ChunkSection), (pl.IDSConfig, pl.IDSSection), (pl.VLNConfig, pl.VLNSection),
              (WriterConfig, pl.ShardsSection), (pl.EngineConfig, pl.EngineSection)]
     for cls, model in pairs:
-        missing = {f.name for f in fields(cls)} - set(model.model_fields)
+        missing = {f.name for f in fields(cls)} - set(model.keys)
         assert not missing, f"{cls.__name__} fields {missing} have no key in pipeline.{model.__name__}"
     for kind in registry.SOURCES:
         cls = registry.config_class(kind)
         keys = {s.key for s in specs(cls)}
         assert {f.name for f in fields(cls)} <= {s.group or s.name for s in specs(cls)}, kind  # every field an option
-        assert keys <= set(pl.source_section(kind).model_fields), kind
+        assert keys <= set(pl.source_section(kind).keys), kind
     for cls in (pl.IngestConfig, WriterConfig):  # ingest's own options, the shard sizes among them
         assert {f.name for f in fields(cls)} <= {s.group or s.name for s in specs(cls)}, cls
     own = specs(pl.IngestConfig)
     assert {s.key for s in own if not s.opt.table} | {"shards"} == set(pl.INGEST_FIELDS)
-    assert {s.key for s in own if s.opt.table == "shards"} == set(pl.ShardsSection.model_fields)
+    assert {s.key for s in own if s.opt.table == "shards"} == set(pl.ShardsSection.keys)
     for kind in registry.SOURCES:
-        assert set(pl.INGEST_FIELDS) <= set(pl.source_section(kind).model_fields), kind
-    assert set(pl.INGEST_FIELDS) == set(pl.MixtureIngest.model_fields)
+        assert set(pl.INGEST_FIELDS) <= set(pl.source_section(kind).keys), kind
+    assert set(pl.INGEST_FIELDS) == set(pl.MixtureIngest.keys)
 
 
 def test_build_validates_before_any_work(tmp_path):

@@ -229,6 +229,5 @@ def test_choices_are_one_enum_each():
     from navida_data.sources.mcap.source import Clock
 
     model = source_section("mcap")
-    assert Clock in model.model_fields["clock"].annotation.__args__[0].__args__
-    assert VerifyMode in [getattr(a, "__origin__", a) for a in model.model_fields["verify_images"].annotation.__args__
-                          for a in ([a] + list(getattr(a, "__args__", ())))]
+    assert model.keys["clock"].enum is Clock
+    assert model.keys["verify_images"].enum is VerifyMode and model.keys["verify_images"].or_bool

@@ -24,7 +24,7 @@ HEAVY = ("pandas", "matplotlib", "datasets", "huggingface_hub", "torch", "cv2", 
 USES = {
     "--help": set(),
     "ingest": {"cv2"},  # the image check decodes each JPEG
-    "build": {"cv2", "pydantic"},  # the pipeline file is checked with pydantic models; ingest's image check
+    "build": {"cv2"},  # ingest's image check (the pipeline file is checked without pydantic: core.tables)
 }
 
 PROBE = (

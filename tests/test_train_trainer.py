@@ -82,6 +82,24 @@ def test_a_larger_steps_continues_the_run(synth_val_dataset, tmp_path):
             train(synth_val_dataset, out, _cfg(steps=8, **changed))
 
 
+def test_threads_give_their_own_deterministic_run(synth_val_dataset, tmp_path):
+    """--threads N: two runs with N threads are equal bit for bit; N is part of the run (a resume with another
+    number is refused, as the weights depend on it)."""
+    try:
+        a = train(synth_val_dataset, tmp_path / "a.pt", _cfg(steps=3, threads=2))
+        assert torch.get_num_threads() == 2
+        b = train(synth_val_dataset, tmp_path / "b.pt", _cfg(steps=3, threads=2))
+        assert a.losses == b.losses and load_checkpoint(tmp_path / "a.pt").config.threads == 2
+        sa, sb = a.model.state_dict(), b.model.state_dict()
+        assert all(torch.equal(sa[k], sb[k]) for k in sa)
+        with pytest.raises(ConfigError, match="another config"):
+            train(synth_val_dataset, tmp_path / "a.pt", _cfg(steps=4, threads=1))
+    finally:
+        torch.set_num_threads(1)
+    with pytest.raises(ConfigError, match="--threads must be >= 1"):
+        TrainConfig(threads=0)
+
+
 def test_checkpoints_are_guarded(synth_val_dataset, tmp_path):
     out = tmp_path / "ck.pt"
     train(synth_val_dataset, out, _cfg(steps=2))

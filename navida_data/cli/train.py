@@ -79,6 +79,8 @@ def train(
     targets: Annotated[Targets, typer.Option("--targets", help="release: learn the target text as built; "
                                              "canonical: the same actions in the fewest sub-actions (the "
                                              "shards are not changed).")] = Targets.release,
+    threads: Annotated[int, typer.Option("--threads", help="torch's CPU threads: deterministic for a given "
+                                         "number, which is part of the run's config.")] = 1,
 ) -> None:
     """Train the reference model (CPU, deterministic for a seed); run it again to resume after a kill."""
     from navida_data.train.config import ModelConfig, TrainConfig
@@ -87,10 +89,9 @@ def train(
     cfg = TrainConfig(objective=objective, steps=steps, batch_size=batch_size, ids_ratio=ids_ratio, lr=lr,
                       eval_every=eval_every, holdout=holdout, patience=patience, seed=seed, ids_config=ids_config,
                       checkpoint_every=checkpoint_every, train_episodes=train_episodes, schedule=schedule,
-                      lr_patience=lr_patience, targets=targets, model=ModelConfig(dim=dim, ids_pair=ids_pair,
-                                                                          ids_corr=ids_corr, corr_dx=corr_dx,
-                                                                          corr_raw=corr_raw,
-                                                                          history_grad=history_grad))
+                      lr_patience=lr_patience, targets=targets, threads=threads,
+                      model=ModelConfig(dim=dim, ids_pair=ids_pair, ids_corr=ids_corr, corr_dx=corr_dx,
+                                        corr_raw=corr_raw, history_grad=history_grad))
     with _progress(f"train {objective.value}", loss=True) as bar:
         task = bar.add_task("train", total=steps, loss="-")
         ck = run_train(dataset, out, cfg,

@@ -3,7 +3,7 @@
 source's config, and ingest's own (:class:`~navida_data.stages.ingest.IngestConfig` with the shard
 writer's sizes, :class:`~navida_data.storage.shards.WriterConfig`).
 
-From those fields come the pipeline's strict model of the ``[ingest]`` table (:func:`section_fields`,
+From those fields come the pipeline's strict keys of the ``[ingest]`` table (:func:`section_fields`,
 used by :mod:`navida_data.pipeline`; an option with a ``table`` is in that sub-table, ``[ingest.shards]``),
 the ``ingest`` subcommand's options (:func:`cli_parameters`, used by :mod:`navida_data.cli.ingest`),
 and the config itself from either's values, by keyword (:func:`make_config`). A nested config whose
@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Annotated, Any, Union, get_args, get_origin, get_type_hints
 
 from navida_data.core.options import Opt, option
+from navida_data.core.tables import Key, Table
 from navida_data.errors import ConfigError
 
 __all__ = ["Opt", "Spec", "check_paths", "cli_parameters", "cli_values", "make_config", "option", "section_fields",
@@ -87,48 +88,41 @@ def is_enum(tp: Any) -> bool:
     return isinstance(tp, type) and issubclass(tp, Enum)
 
 
-# -- the pipeline's model -------------------------------------------------------------------------
+# -- the pipeline's keys -------------------------------------------------------------------------
 
-def _model_type(tp: Any, opt: Opt) -> Any:
-    from pydantic import Field as PField
-
+def _key(tp: Any, opt: Opt, required: bool = False) -> Key:
+    """The pipeline table's :class:`~navida_data.core.tables.Key` of an option of type ``tp``."""
     item = _tuple_item(tp)
     if item is not None:
-        inner = _model_type(item[0], replace(opt, ge=None, gt=None, le=None, lt=None))
-        return Annotated[list[inner], PField(min_length=item[1] or opt.min_items, max_length=item[1])]  # type: ignore[valid-type]
+        inner = _key(item[0], replace(opt, ge=None, gt=None, le=None, lt=None, negation=""))
+        return Key("list", item=inner, min_length=item[1] or opt.min_items, max_length=item[1],
+                   or_bool=bool(opt.negation), required=required)
     if tp is Path:
-        return Annotated[str, PField(min_length=1)]
-    if is_enum(tp):
-        return Annotated[tp, PField(strict=False)]  # TOML gives a string; strict mode would want the enum
-    if tp is str:
-        return Annotated[str, PField(min_length=opt.min_length)] if opt.min_length else str
-    if tp in (int, float):
-        return Annotated[tp, PField(ge=opt.ge, gt=opt.gt, le=opt.le, lt=opt.lt)]
-    return tp
+        kw: dict[str, Any] = {"kind": "str", "min_length": 1}
+    elif is_enum(tp):
+        kw = {"kind": "choice", "enum": tp}    # TOML gives the value, a string
+    elif tp is str:
+        kw = {"kind": "str", "min_length": opt.min_length or None}
+    elif tp in (int, float):
+        kw = {"kind": tp.__name__, "ge": opt.ge, "gt": opt.gt, "le": opt.le, "lt": opt.lt}
+    elif tp is bool:
+        kw = {"kind": "bool"}
+    else:
+        raise TypeError(f"an option of type {tp!r} has no pipeline key kind")
+    return Key(**kw, or_bool=bool(opt.negation), required=required)  # negatable: true, the default; false: off
 
 
-def section_fields(cls: type, base: type | None = None) -> dict[str, tuple[Any, Any]]:
-    """The fields of the pydantic model of ``cls``'s keys in a pipeline section, for ``create_model``:
-    required options are required, the others ``None`` (unset: the config's default). The options
-    of a ``table`` are one field of that name, an optional model of theirs made on ``base`` (the
-    pipeline's strict table model)."""
-    out: dict[str, tuple[Any, Any]] = {}
-    tables: dict[str, dict[str, tuple[Any, Any]]] = {}
+def section_fields(cls: type) -> dict[str, Key]:
+    """The keys of ``cls``'s options in a pipeline section (:class:`~navida_data.core.tables.Key`): required
+    options are required, the others may be left out (the config's default). The options of a ``table`` are
+    one key of that name, a sub-table of theirs."""
+    out: dict[str, Key] = {}
+    tables: dict[str, dict[str, Key]] = {}
     for s in specs(cls):
         tp, _ = unwrap(s.type)
-        t = _model_type(tp, s.opt)
-        if s.opt.negation:
-            t = t | bool  # true: the default, false: off
-        field_ = (t, ...) if s.required else (t | None, None)
-        (tables.setdefault(s.opt.table, {}) if s.opt.table else out)[s.key] = field_
-    if tables:
-        from pydantic import create_model
-
-        if base is None:
-            raise TypeError(f"{cls.__name__}'s options of a table need a base model")
-        for name, keys in tables.items():
-            model = create_model(f"{cls.__name__}{name.title()}", __base__=base, **keys)  # type: ignore[call-overload]
-            out[name] = (model | None, None)
+        (tables.setdefault(s.opt.table, {}) if s.opt.table else out)[s.key] = _key(tp, s.opt, s.required)
+    for name, keys in tables.items():
+        out[name] = Key("table", table=Table(f"{cls.__name__}{name.title()}", keys))
     return out
 
 

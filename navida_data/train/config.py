@@ -87,7 +87,8 @@ class TrainConfig:
     network's sizes (its image size is the training image size); ids_config: the IDS sample config of
     ``vln+ids`` (``ids``, or a variant such as ``ids_noised`` or ``ids_mcq``); schedule: :class:`Schedule`
     (with ``cosine``, a continued run with a larger ``steps`` stretches the remaining decay); targets:
-    :class:`Targets`."""
+    :class:`Targets`; threads: torch's CPU threads (1 by default; a run is deterministic for a given number of
+    threads, and its weights depend on that number, so it is part of the run's config)."""
 
     objective: Objective = Objective.vln_ids
     steps: int = 3000
@@ -109,6 +110,7 @@ class TrainConfig:
     schedule: Schedule = Schedule.plateau
     targets: Targets = Targets.release
     model: ModelConfig = field(default_factory=ModelConfig)
+    threads: int = 1
 
     RESUMABLE = ("steps", "checkpoint_every")
     """Fields a later run may change and still continue the checkpoint (``--steps`` larger: train on)."""
@@ -133,6 +135,8 @@ class TrainConfig:
         if not self.ids_config.startswith("ids"):
             raise ConfigError(f"--ids-config must name an IDS config (ids, ids_noised, ids_mcq, ...), got "
                               f"{self.ids_config!r}")
+        if self.threads < 1:
+            raise ConfigError(f"--threads must be >= 1, got {self.threads}")
         if self.train_episodes is not None and self.train_episodes < 1:
             raise ConfigError(f"--train-episodes must be >= 1, got {self.train_episodes}")
 

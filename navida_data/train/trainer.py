@@ -1,6 +1,7 @@
 """``train``: L = L_VLN (+ L_IDS) on a dataset's shards, checkpointed, resumable and continuable.
 
-Determinism: the process runs torch with one thread (``torch.set_num_threads(1)``) and
+Determinism: the process runs torch with one thread (``torch.set_num_threads(1)``; ``--threads N`` for N, the
+run then deterministic for that N) and
 ``torch.use_deterministic_algorithms(True)``; weights are initialised from ``torch.manual_seed(seed)``
 and each step's batch is a pure function of ``(seed, step)`` (:meth:`TrainingData.batch`). A
 checkpoint holds the weights (the latest and the best by validation loss), Adam's state, the step,
@@ -54,9 +55,9 @@ VAL_BATCH = 64
 VAL_MAX_SAMPLES = 512
 
 
-def set_determinism() -> None:
-    """One CPU thread and deterministic kernels, for the whole process."""
-    torch.set_num_threads(1)
+def set_determinism(threads: int = 1) -> None:
+    """``threads`` CPU threads (one by default) and deterministic kernels, for the whole process."""
+    torch.set_num_threads(threads)
     torch.use_deterministic_algorithms(True)
 
 
@@ -222,7 +223,7 @@ def train(root: Path, out: Path, cfg: TrainConfig, on_start: Callable[[int], Non
     """Train on ``root`` into checkpoint ``out``; resume from ``out`` when it holds an unfinished run of
     the same config (or continue it to a larger ``cfg.steps``). ``on_start(first_step)`` and
     ``on_step(step, loss)`` report progress; ``cache_dir``: where decoded frames are cached (None: no cache)."""
-    set_determinism()
+    set_determinism(cfg.threads)
     root = Path(root)
     say = log or (lambda _m: None)
     ck = _resume(out, cfg, root, say)

@@ -153,6 +153,25 @@ def test_ids_pair_sees_current_and_goal_stacked_for_ids_only():
     assert model.pair.proj.weight.grad is not None and model.pair.proj.weight.grad.abs().sum() > 0
 
 
+def test_cost_volume_is_the_correlation_at_every_offset():
+    """The batched-product volume equals its definition, value and gradient: sum over channels of a at (y, x)
+    times b at (y + i, x + j), b zero beyond its edge, over sqrt(C)."""
+    torch.manual_seed(1)
+    a = torch.randn(3, 5, 4, 7, dtype=torch.float64, requires_grad=True)
+    b = torch.randn(3, 5, 4, 7, dtype=torch.float64, requires_grad=True)
+    dx, dy = 3, 1
+    vol = cost_volume(a, b, dx=dx, dy=dy)
+    want = torch.zeros(3, (2 * dy + 1) * (2 * dx + 1), 4, 7, dtype=torch.float64)
+    for k, (i, j) in enumerate((i, j) for i in range(-dy, dy + 1) for j in range(-dx, dx + 1)):
+        for y in range(4):
+            for x in range(7):
+                if 0 <= y + i < 4 and 0 <= x + j < 7:
+                    want[:, k, y, x] = (a[:, :, y, x] * b[:, :, y + i, x + j]).sum(1) / 5 ** 0.5
+    assert torch.allclose(vol, want, atol=1e-12)
+    g = torch.randn_like(want)
+    assert torch.autograd.gradcheck(lambda p, q: (cost_volume(p, q, dx=dx, dy=dy) * g).sum(), (a, b))
+
+
 def test_cost_volume_finds_a_sideways_shift():
     torch.manual_seed(0)
     a = torch.randn(2, 8, 6, 20)

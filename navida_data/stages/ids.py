@@ -93,8 +93,10 @@ def add_ids_samples(out: SampleColumns, row: dict[str, Any], chunk_rows: list[di
     rngs: dict[tuple[str, int], np.random.Generator] = {}
     col = out.cols
     dropped = short = 0
+    n0 = len(out)
     for k, crow in enumerate(chunk_rows):
         rec = (crow["source_episode_id"], crow["instruction_index"])
+        n_rec = len(out)
         for c, chunk in enumerate(crow["chunks"]):
             if is_stop_only(chunk):
                 dropped += 1
@@ -111,22 +113,21 @@ def add_ids_samples(out: SampleColumns, row: dict[str, Any], chunk_rows: list[di
                     continue
                 prompt, text = mcq_prompt(got[0]), LETTERS[got[1]]
             col["sample_id"].append(f"{eid}:ids:{k:02d}:{c:03d}")
-            col["episode_id"].append(eid)
-            col["source"].append(source)
-            col["split"].append(split)
             col["chunk_index"].append(c)
             col["start_step"].append(t)
-            col["source_episode_id"].append(rec[0])
-            col["instruction_index"].append(rec[1])
             col["goal_step"].append(t + n)
             col["num_atomic"].append(n)
-            col["system_prompt"].append(SYSTEM_PROMPT)
             col["prompt"].append(prompt)
             col["target_text"].append(text)
-            col["forward_m"].append(forward_m)
-            col["turn_deg"].append(turn_deg)
             out.add_target(subs)
             out.add_frames(eid, [t, t + n])
+        n_rec = len(out) - n_rec       # the record's samples: its columns in one go
+        col["source_episode_id"] += [rec[0]] * n_rec
+        col["instruction_index"] += [rec[1]] * n_rec
+    n0 = len(out) - n0                 # the row's samples: the row's columns in one go
+    for name, value in (("episode_id", eid), ("source", source), ("split", split), ("system_prompt", SYSTEM_PROMPT),
+                        ("forward_m", forward_m), ("turn_deg", turn_deg)):
+        col[name] += [value] * n0
     return dropped, short
 
 

@@ -58,36 +58,35 @@ def add_vln_samples(out: SampleColumns, row: dict[str, Any], chunk_rows: list[di
     Units(forward_m, turn_deg)  # checks them
     by_record = {(c["source_episode_id"], c["instruction_index"]): c["chunks"] for c in chunk_rows}
     col = out.cols
+    n0 = len(out)
     for j, (ins, rec) in enumerate(zip(row["instructions"], row_records(row))):
         chunks = by_record.get((rec.source_episode_id, rec.instruction_index))
         if chunks is None:
             raise DatasetError(f"episode {eid}: no vln chunks for record {rec.source_episode_id}/"
                                f"{rec.instruction_index}; run `navida-data chunk` again")
         prompt = vln_prompt(ins["text"])
+        n_rec = len(out)
         for c, chunk in enumerate(chunks):
             t = chunk["start_step"]
             hist = history_tuple(t, cfg.history)
             subs = chunk_subs(chunk)
             col["sample_id"].append(f"{eid}:vln:{j:02d}:{c:03d}")
-            col["episode_id"].append(eid)
-            col["source"].append(source)
-            col["split"].append(split)
             col["chunk_index"].append(c)
             col["start_step"].append(t)
-            col["source_episode_id"].append(rec.source_episode_id)
-            col["instruction_index"].append(rec.instruction_index)
-            col["instruction"].append(ins["text"])
-            col["language"].append(ins["language"])
             col["num_atomic"].append(chunk["num_atomic"])
-            col["system_prompt"].append(SYSTEM_PROMPT)
-            col["prompt"].append(prompt)
             col["target_text"].append(target_text(subs, forward_m, turn_deg, cfg.style))
-            col["forward_m"].append(forward_m)
-            col["turn_deg"].append(turn_deg)
             out.history_len.append(len(hist))
             out.history.extend(hist)
             out.add_target(subs)
             out.add_frames(eid, [*hist, t])
+        n_rec = len(out) - n_rec       # the record's samples: its columns in one go
+        for name, value in (("source_episode_id", rec.source_episode_id), ("instruction_index", rec.instruction_index),
+                            ("instruction", ins["text"]), ("language", ins["language"]), ("prompt", prompt)):
+            col[name] += [value] * n_rec
+    n0 = len(out) - n0                 # the row's samples: the row's columns in one go
+    for name, value in (("episode_id", eid), ("source", source), ("split", split), ("system_prompt", SYSTEM_PROMPT),
+                        ("forward_m", forward_m), ("turn_deg", turn_deg)):
+        col[name] += [value] * n0
 
 
 def vln_samples(row: dict[str, Any], chunk_rows: list[dict[str, Any]], cfg: VLNConfig) -> list[dict[str, Any]]:

@@ -70,8 +70,8 @@ def source_matches(source: str, wanted: tuple[str, ...]) -> bool:
 
 
 def is_stop_only(chunk: dict[str, Any]) -> bool:
-    subs = chunk["sub_actions"]
-    return len(subs) == 1 and subs[0]["action"] == Action.STOP
+    subs = chunk_subs(chunk)
+    return len(subs) == 1 and subs[0][0] == Action.STOP
 
 
 def add_ids_samples(out: SampleColumns, row: dict[str, Any], chunk_rows: list[dict[str, Any]],

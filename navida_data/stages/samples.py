@@ -57,10 +57,8 @@ def load_inputs(root: Path, shard: int, task: str, chunks_table: str = "chunks"
         "episode_id", "source", "split", "trajectory_id", "source_episode_ids", "instructions", "num_frames",
         "actions", "forward_m", "turn_deg"]).to_pylist()
     by_ep: dict[str, list[dict[str, Any]]] = {}
-    chunks = read_shard(root, chunks_table, shard)
-    for lo, hi in _runs(chunks.column("task").to_pylist(), task):  # only this task's rows become dicts
-        for c in chunks.slice(lo, hi - lo).to_pylist():
-            by_ep.setdefault(c["episode_id"], []).append(c)
+    for c in chunk_rows(read_shard(root, chunks_table, shard), task):
+        by_ep.setdefault(c["episode_id"], []).append(c)
     if mixture:
         frameless = sum(1 for row in traj if row["num_frames"] == 0)
         traj = [row for row in traj if row["num_frames"] > 0]
@@ -79,6 +77,37 @@ def load_inputs(root: Path, shard: int, task: str, chunks_table: str = "chunks"
     return traj, by_ep, frameless
 
 
+def chunk_rows(chunks: pa.Table, task: str) -> list[dict[str, Any]]:
+    """The ``task`` rows of a chunks table as dicts, their ``chunks`` as dicts of ``start_step``,
+    ``num_atomic`` and ``subs`` (the (action, count) pairs, as :func:`chunk_subs` gives them), read from
+    the columns' buffers: ``to_pylist`` of the nested sub-action structs cost a sample command 45 ms a
+    1,000-episode shard, more than its sample loop."""
+    wanted = [i for lo, hi in _runs(chunks.column("task").to_pylist(), task) for i in range(lo, hi)]
+    if not wanted:
+        return []
+    lists = chunks.column("chunks").combine_chunks()
+    offsets = lists.offsets.to_numpy().tolist()          # absolute indices into lists.values
+    start, num, subs = lists.values.flatten()
+    start_l, num_l = start.to_numpy().tolist(), num.to_numpy().tolist()
+    sub_offsets = subs.offsets.to_numpy().tolist()
+    action, count = subs.values.flatten()
+    action_l, count_l = action.to_numpy().tolist(), count.to_numpy().tolist()
+    seen: dict[tuple[tuple[int, int], ...], tuple[tuple[int, int], ...]] = {}
+    names = [n for n in chunks.column_names if n != "chunks"]
+    cols = {n: chunks.column(n).to_pylist() for n in names}
+    out = []
+    for i in wanted:
+        row: dict[str, Any] = {n: cols[n][i] for n in names}
+        items = []
+        for k in range(offsets[i], offsets[i + 1]):
+            lo, hi = sub_offsets[k], sub_offsets[k + 1]
+            pairs = tuple(zip(action_l[lo:hi], count_l[lo:hi]))
+            items.append({"start_step": start_l[k], "num_atomic": num_l[k], "subs": seen.setdefault(pairs, pairs)})
+        row["chunks"] = items
+        out.append(row)
+    return out
+
+
 def _runs(values: list[Any], wanted: Any) -> list[tuple[int, int]]:
     """The [lo, hi) ranges of consecutive items equal to ``wanted``."""
     out: list[tuple[int, int]] = []
@@ -95,7 +124,7 @@ def _runs(values: list[Any], wanted: Any) -> list[tuple[int, int]]:
 
 
 def subs_of(chunk: dict[str, Any]) -> list[SubAction]:
-    return [SubAction(int(s["action"]), int(s["count"])) for s in chunk["sub_actions"]]
+    return [SubAction(a, c) for a, c in chunk_subs(chunk)]
 
 
 def target_fields(chunk: dict[str, Any], units: Units, style: Style) -> dict[str, Any]:
@@ -111,6 +140,11 @@ def target_text(subs: tuple[tuple[int, int], ...], forward_m: float, turn_deg: f
 
 
 def chunk_subs(chunk: dict[str, Any]) -> tuple[tuple[int, int], ...]:
+    """A chunk's (action, count) pairs: its ``subs`` as :func:`chunk_rows` reads them, or from its
+    ``sub_actions`` structs (a chunk row as ``to_pylist`` or :func:`~navida_data.core.hpac.chunk_to_dict` gives it)."""
+    subs = chunk.get("subs")
+    if subs is not None:
+        return subs  # type: ignore[no-any-return]
     return tuple((int(s["action"]), int(s["count"])) for s in chunk["sub_actions"])
 
 

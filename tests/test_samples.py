@@ -131,3 +131,23 @@ def test_runs_of_a_task_in_the_chunks_rows():
     assert _runs(["vln", "ids", "ids", "vln", "vln", "ids"], "ids") == [(1, 3), (5, 6)]
     assert _runs(["vln", "ids", "ids", "vln", "vln", "ids"], "vln") == [(0, 1), (3, 5)]
     assert _runs([], "vln") == [] and _runs(["ids"], "vln") == []
+
+
+def test_chunk_rows_from_the_buffers_equal_the_rows_as_pylist(synth_dataset):
+    """samples.chunk_rows (the shard's chunk rows read from the column buffers) gives each task row as
+    to_pylist does, its chunks' sub-actions as (action, count) pairs; a sliced table too."""
+    from navida_data.stages.samples import chunk_rows, chunk_subs
+    from navida_data.storage.shards import read_shard
+
+    table = read_shard(synth_dataset, "chunks", 0)
+    for t in (table, table.slice(1, table.num_rows - 2)):
+        for task in ("vln", "ids"):
+            want = [r for r in t.to_pylist() if r["task"] == task]
+            got = chunk_rows(t, task)
+            assert want and len(got) == len(want)
+            for g, w in zip(got, want):
+                assert {k: v for k, v in g.items() if k != "chunks"} == {k: v for k, v in w.items() if k != "chunks"}
+                assert [(c["start_step"], c["num_atomic"], chunk_subs(c)) for c in g["chunks"]] == [
+                    (c["start_step"], c["num_atomic"], tuple((s["action"], s["count"]) for s in c["sub_actions"]))
+                    for c in w["chunks"]]
+    assert chunk_rows(table, "nothing") == []

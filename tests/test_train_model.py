@@ -153,6 +153,29 @@ def test_ids_pair_sees_current_and_goal_stacked_for_ids_only():
     assert model.pair.proj.weight.grad is not None and model.pair.proj.weight.grad.abs().sum() > 0
 
 
+def test_each_distinct_word_row_is_encoded_once_with_the_same_result(monkeypatch):
+    """The instruction encoder runs on the batch's distinct padded word rows (IDS triplets share one): the
+    context equals encoding every row."""
+    import navida_data.train.model as model_mod
+
+    batch, model, _ = _small_model(ids_pair=True, ids_corr=True)
+    twice = {k: torch.cat([v, v]) for k, v in batch.items()}     # every word row twice
+    seen: list[int] = []
+    real_unique = torch.unique
+
+    def counting(x, **kw):
+        out = real_unique(x, **kw)
+        seen.append(len(out[0]))
+        return out
+    monkeypatch.setattr(model_mod.torch, "unique", counting)
+    got = model.context(twice)
+    assert seen == [len(real_unique(batch["words"], dim=0))] and seen[0] < len(twice["words"])
+    monkeypatch.setattr(model_mod.torch, "unique",
+                        lambda x, **kw: (x, torch.arange(len(x))))  # no de-duplication: every row encoded
+    want = model.context(twice)
+    assert torch.allclose(got, want, atol=1e-6)
+
+
 def test_cost_volume_is_the_correlation_at_every_offset():
     """The batched-product volume equals its definition, value and gradient: sum over channels of a at (y, x)
     times b at (y + i, x + j), b zero beyond its edge, over sqrt(C)."""

@@ -243,7 +243,9 @@ class NavModel(nn.Module):
         h_views = _last(self.views(feats)[0], batch["num_views"])
         task = self.task(batch["task"])
         words, n_words = batch["words"], batch["num_words"]
-        h_words = self.text(self.words(words))[0]     # (B, T, d)
+        # each distinct padded word row once (a batch's IDS triplets share their one-word text): (B, T, d)
+        rows, inverse = torch.unique(words, dim=0, return_inverse=True)
+        h_words = self.text(self.words(rows))[0][inverse]
         q = self.query(torch.cat([h_views, task], dim=1))
         scores = torch.einsum("btd,bd->bt", h_words, q) / h_words.shape[2] ** 0.5
         mask = torch.arange(words.shape[1]).unsqueeze(0) >= n_words.unsqueeze(1)

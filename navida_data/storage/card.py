@@ -4,6 +4,7 @@ their splits, as ``datasets`` reads them) and its body, made from the manifest.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -181,15 +182,94 @@ def card_data(m: Manifest, shard_split: dict[int, str]) -> Any:
     return DatasetCardData(**card_metadata(m, shard_split))
 
 
+_PLAIN = re.compile(r"[A-Za-z][A-Za-z0-9_./()<>+,:#=~-]*(?: [A-Za-z0-9_./()<>+,:#=~-]+)*")
+_SIZE = re.compile(r"[0-9]+[KMBT]?<n<[0-9]+[KMBT]?")   # a size category (``10K<n<100K``): no number to YAML
+_RESOLVED = frozenset("yes Yes YES no No NO true True TRUE false False FALSE on On ON off Off OFF null Null "
+                      "NULL".split())
+YAML_WIDTH = 80
+"""PyYAML's line width: a plain scalar with spaces is folded past it."""
+
+
+def _yaml_str(s: str) -> str | None:
+    """``s`` as PyYAML writes it in block context, for a conservative subset of strings (None outside it):
+    plain when it starts with a letter, has none of the sequences that would start a comment or a mapping
+    (``' #'``, ``': '``, a trailing ``:``) and is not a word YAML reads as a boolean or null; digits alone
+    (which YAML would read as an integer) in single quotes; a size category (``10K<n<100K``) plain."""
+    if s.isascii() and s.isdigit():
+        return f"'{s}'"
+    if _SIZE.fullmatch(s):
+        return s
+    if _PLAIN.fullmatch(s) and s not in _RESOLVED and " #" not in s and ": " not in s and not s.endswith(":"):
+        return s
+    return None
+
+
+def block_yaml(data: Any) -> str | None:
+    """``yaml.dump(data, sort_keys=False, allow_unicode=True)`` without importing PyYAML (its import costs a
+    sample command 25 ms of CPU, a third of its work on a small dataset), for the card's shapes: mappings of
+    string keys to strings, integers, booleans, non-empty lists and mappings, lists of those; block style,
+    lists indentless under their key. None when ``data`` has anything else (a float, an empty list, a
+    string PyYAML would quote otherwise or fold): the caller then asks PyYAML. ``tests/test_card.py`` checks
+    it against PyYAML's output."""
+    out: list[str] = []
+
+    def scalar(v: Any) -> str | None:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, int):
+            return str(v)
+        return _yaml_str(v) if isinstance(v, str) else None
+
+    def mapping(d: Any, indent: int, first: str) -> bool:
+        """``first``: the prefix of the first key's line (``- `` of a list item, else the indent)."""
+        if not isinstance(d, dict) or not d:
+            return False
+        for i, (k, v) in enumerate(d.items()):
+            pre = first if i == 0 else " " * indent
+            key = _yaml_str(k) if isinstance(k, str) and len(k) < 128 else None
+            if key is None:
+                return False
+            if isinstance(v, dict | list):
+                out.append(f"{pre}{key}:")
+                if not (mapping(v, indent + 2, " " * (indent + 2)) if isinstance(v, dict) else sequence(v, indent)):
+                    return False
+            else:
+                text = scalar(v)
+                if text is None or (" " in text and len(pre) + len(key) + 2 + len(text) > YAML_WIDTH):
+                    return False
+                out.append(f"{pre}{key}: {text}")
+        return True
+
+    def sequence(items: list[Any], indent: int) -> bool:
+        if not items:
+            return False
+        pre = " " * indent + "- "
+        for v in items:
+            if isinstance(v, dict):
+                if not mapping(v, indent + 2, pre):
+                    return False
+            else:
+                text = scalar(v)
+                if text is None or (" " in text and len(pre) + len(text) > YAML_WIDTH):
+                    return False
+                out.append(pre + text)
+        return True
+
+    return "\n".join(out) + "\n" if mapping(data, 0, "") else None
+
+
 def card_text(m: Manifest, shard_split: dict[int, str] | None = None) -> str:
     """The dataset card (``README.md``): the YAML of :func:`card_metadata` as
     :class:`huggingface_hub.DatasetCard` writes it, then the body."""
-    import yaml
-
     split_of = shard_split or {}
-    # libyaml's emitter where PyYAML has it (the same text, about 10x less CPU: the card is written per stage)
-    dumper = getattr(yaml, "CDumper", yaml.Dumper)
-    meta = yaml.dump(card_metadata(m, split_of), Dumper=dumper, sort_keys=False, allow_unicode=True).strip()
+    data = card_metadata(m, split_of)
+    meta = block_yaml(data)
+    if meta is None:
+        import yaml
+
+        # libyaml's emitter where PyYAML has it (the same text, about 10x less CPU than PyYAML's own)
+        meta = yaml.dump(data, Dumper=getattr(yaml, "CDumper", yaml.Dumper), sort_keys=False, allow_unicode=True)
+    meta = meta.strip()
     ingest = m["stages"].get("ingest")
     counts = ingest["counts"] if ingest else {}
     rows = {t: sum(f["rows"] for f in stage_files(m, s, t))

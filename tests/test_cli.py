@@ -161,7 +161,7 @@ def test_verify_images_takes_a_mode(tmp_path):
     assert "--verify-images (verify_images) must be one of reduced, full, none, got 'fast'" in str(res.exception)
 
 
-HEAVY = ("datasets", "huggingface_hub", "cv2", "torch", "PIL", "matplotlib", "pyarrow.dataset", "ray")
+HEAVY = ("datasets", "huggingface_hub", "cv2", "torch", "PIL", "matplotlib", "pyarrow.dataset", "ray", "yaml")
 _WATCH = ("import atexit, sys\n"
           "atexit.register(lambda: print('loaded:', ','.join(m for m in {heavy!r} if m in sys.modules)))\n"
           "from navida_data.cli.main import main\n"
@@ -171,8 +171,8 @@ _WATCH = ("import atexit, sys\n"
 
 def test_sample_stage_commands_import_nothing_heavy(synth_dataset, tmp_path):
     """chunk, build-ids and build-vln (card included) start without datasets, huggingface_hub,
-    OpenCV, torch, PIL, matplotlib, pyarrow.dataset or Ray: start-up is most of a small build. (typer
-    itself imports pydantic.)"""
+    OpenCV, torch, PIL, matplotlib, pyarrow.dataset, Ray or PyYAML (the card: storage.card.block_yaml): start-up
+    is most of a small build."""
     import shutil
 
     d = tmp_path / "d"

@@ -67,7 +67,7 @@ def test_model_options_of_train_are_kept_in_the_checkpoint(synth_val_dataset, tm
     r = runner.invoke(app, ["train", str(synth_val_dataset), "--steps", "2", "--batch-size", "2", "--out",
                             str(tmp_path / "cos.pt"), "--schedule", "cosine", "--targets", "canonical",
                             "--lr-patience", "3", "--history-grad", "--ids-corr", "--corr-dx", "10",
-                            "--corr-raw", "--threads", "2"])
+                            "--corr-raw", "--threads", "2", "--val-ids"])
     assert r.exit_code == 0, r.output
     got = load_checkpoint(tmp_path / "cos.pt")
     assert (got.config.schedule, got.config.targets, got.config.lr_patience) == ("cosine", "canonical", 3)
@@ -77,6 +77,7 @@ def test_model_options_of_train_are_kept_in_the_checkpoint(synth_val_dataset, tm
     assert (m.corr_dx, m.corr_raw) == (10, True) and got.model.corr.conv[0].in_channels == 5 * 21 + 2 * 32 + 6
     assert load_checkpoint(tmp_path / "d32.pt").config.model.corr_raw is False
     assert got.config.threads == 2 and load_checkpoint(tmp_path / "d32.pt").config.threads == 1
+    assert got.config.val_ids and not load_checkpoint(tmp_path / "d32.pt").config.val_ids
     assert load_checkpoint(tmp_path / "d32.pt").model.corr is None
     r = runner.invoke(app, ["train", str(synth_val_dataset), "--steps", "1", "--out", str(tmp_path / "x.pt"),
                             "--schedule", "linear"])

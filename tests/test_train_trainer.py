@@ -100,6 +100,26 @@ def test_threads_give_their_own_deterministic_run(synth_val_dataset, tmp_path):
         TrainConfig(threads=0)
 
 
+def test_val_ids_counts_the_held_out_ids_triplets_in_the_validation_loss(synth_dataset, tmp_path):
+    """--val-ids: the validation loss is the mean token loss of the held-out episodes' VLN samples and IDS
+    triplets (so the best weights answer to both objectives); off, VLN samples alone."""
+    from navida_data.train.trainer import _Validation
+
+    cfg = _cfg(steps=2, holdout=1, eval_every=1, val_ids=True)
+    ck = train(synth_dataset, tmp_path / "v.pt", cfg)
+    decode = model_decode(cfg.model, cfg.interpolation)
+    both = TrainingData(synth_dataset, cfg.tasks, decode, holdout=1, holdout_only=True, targets=cfg.targets)
+    vln = TrainingData(synth_dataset, ("vln",), decode, holdout=1, holdout_only=True, targets=cfg.targets)
+    assert both.items["ids"] and both.items["vln"] == vln.items["vln"]
+    with_ids, alone = _Validation(both, ck), _Validation(vln, ck)
+    assert len(with_ids.batches) > len(alone.batches)
+    assert [v for _, v in ck.val_losses][-1] == pytest.approx(with_ids.loss(ck.model))
+    assert with_ids.loss(ck.model) != pytest.approx(alone.loss(ck.model))
+    assert load_checkpoint(tmp_path / "v.pt").config.val_ids
+    with pytest.raises(ConfigError, match="another config"):
+        train(synth_dataset, tmp_path / "v.pt", _cfg(steps=3, holdout=1, eval_every=1))
+
+
 def test_checkpoints_are_guarded(synth_val_dataset, tmp_path):
     out = tmp_path / "ck.pt"
     train(synth_val_dataset, out, _cfg(steps=2))

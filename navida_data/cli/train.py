@@ -81,6 +81,9 @@ def train(
                                              "shards are not changed).")] = Targets.release,
     threads: Annotated[int, typer.Option("--threads", help="torch's CPU threads: deterministic for a given "
                                          "number, which is part of the run's config.")] = 1,
+    val_ids: Annotated[bool, typer.Option("--val-ids/--no-val-ids", help="vln+ids: the validation loss (which "
+                                          "picks the best weights) also counts the held-out IDS triplets.")]
+    = False,
 ) -> None:
     """Train the reference model (CPU, deterministic for a seed); run it again to resume after a kill."""
     from navida_data.train.config import ModelConfig, TrainConfig
@@ -89,7 +92,7 @@ def train(
     cfg = TrainConfig(objective=objective, steps=steps, batch_size=batch_size, ids_ratio=ids_ratio, lr=lr,
                       eval_every=eval_every, holdout=holdout, patience=patience, seed=seed, ids_config=ids_config,
                       checkpoint_every=checkpoint_every, train_episodes=train_episodes, schedule=schedule,
-                      lr_patience=lr_patience, targets=targets, threads=threads,
+                      lr_patience=lr_patience, targets=targets, threads=threads, val_ids=val_ids,
                       model=ModelConfig(dim=dim, ids_pair=ids_pair, ids_corr=ids_corr, corr_dx=corr_dx,
                                         corr_raw=corr_raw, history_grad=history_grad))
     with _progress(f"train {objective.value}", loss=True) as bar:

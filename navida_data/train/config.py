@@ -111,6 +111,7 @@ class TrainConfig:
     targets: Targets = Targets.release
     model: ModelConfig = field(default_factory=ModelConfig)
     threads: int = 1
+    val_ids: bool = False
 
     RESUMABLE = ("steps", "checkpoint_every")
     """Fields a later run may change and still continue the checkpoint (``--steps`` larger: train on)."""

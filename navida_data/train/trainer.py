@@ -17,7 +17,8 @@ decoder's first token (forward / turn / stop) weighted for class balance
 (:func:`navida_data.train.model.first_token_weights`).
 
 Schedule: the learning rate rises linearly over ``warmup_steps``, then is halved whenever the
-validation loss (VLN samples of the held-out training episodes, unweighted token cross-entropy,
+validation loss (VLN samples of the held-out training episodes, and their IDS triplets with ``val_ids``;
+unweighted token cross-entropy,
 every ``eval_every`` steps) has not improved for ``lr_patience`` evaluations; training stops early
 after ``patience`` evaluations without improvement. Evaluation uses the best weights.
 """
@@ -160,12 +161,15 @@ def _resume(out: Path, cfg: TrainConfig, root: Path, say: Callable[[str], None])
 
 
 class _Validation:
-    """The validation loss: VLN samples of the held-out episodes (the first ``VAL_MAX_SAMPLES``), batched once."""
+    """The validation loss: VLN samples of the held-out episodes (the first ``VAL_MAX_SAMPLES``), and with
+    ``TrainConfig.val_ids`` their IDS triplets too (as many at most), batched once; the mean token loss of all."""
 
     def __init__(self, data: TrainingData, ck: Checkpoint) -> None:
-        items = data.items["vln"][:VAL_MAX_SAMPLES]
-        self.batches = [collate([data.example(it) for it in items[i:i + VAL_BATCH]], ck.words, ck.actions,
-                                ck.config.model) for i in range(0, len(items), VAL_BATCH)]
+        self.batches = []
+        for task in data.tasks:
+            items = data.items[task][:VAL_MAX_SAMPLES]
+            self.batches += [collate([data.example(it) for it in items[i:i + VAL_BATCH]], ck.words, ck.actions,
+                                     ck.config.model) for i in range(0, len(items), VAL_BATCH)]
 
     @torch.no_grad()
     def loss(self, model: NavModel) -> float:
@@ -241,7 +245,8 @@ def train(root: Path, out: Path, cfg: TrainConfig, on_start: Callable[[int], Non
         raise DatasetError(f"{root}: its training episodes changed since {out} was written; choose another --out")
     val = None
     if held:
-        val = _Validation(TrainingData(root, ("vln",), decode, cfg.split, None, cfg.holdout, True, cache,
+        tasks = cfg.tasks if cfg.val_ids else ("vln",)
+        val = _Validation(TrainingData(root, tasks, decode, cfg.split, None, cfg.holdout, True, cache,
                                        cfg.targets), ck)
     say(f"{len(data.episodes)} training episodes ({held} more held out): "
         + ", ".join(f"{n} {t}" for t, n in data.counts().items()) + f" samples, {data.num_frames} frames")

@@ -128,7 +128,7 @@ def _check_paths(sec: Given, path: Path, section: str) -> None:
     kind = str(sec.source)
     for key, what, p in check_paths(registry.config_class(kind), sec.given(), path.parent):
         raise ConfigError(f"{path} [{section}] {key}: no such {'file' if what == 'file' else 'directory'} "
-                          f"{getattr(sec, key)!r} (resolved relative to the pipeline file: {p})")
+                          f"{sec[key]!r} (resolved relative to the pipeline file: {p})")
 
 
 def _build(cls: type, sec: Given | None, path: Path, section: str, **extra: Any) -> Any:
@@ -224,7 +224,7 @@ def load_pipeline(path: Path) -> Pipeline:
     if mixture and isinstance(doc.get("ingest"), dict) and "source" in doc["ingest"]:
         raise ConfigError(f"{path} [ingest] source: a pipeline with [[inputs]] names each input's source there")
     ing = (_validate(MixtureIngest, doc.get("ingest", {}), path, "ingest") if mixture
-                                    else _ingest(doc["ingest"], path))
+           else _ingest(doc["ingest"], path))
     secs: dict[str, Given] = {}
     for name, model in SECTIONS.items():
         if model is not None and name in doc:

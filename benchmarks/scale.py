@@ -334,7 +334,7 @@ def bench_samples(ctx: Context) -> list[Result]:
         else:
             ing_rss = _ingest(ctx, n, 1, d).max_rss_mib
         if n == big:
-            for name in ("s2", "b1", "b2"):
+            for name in ("s2", "b1"):
                 shutil.copytree(d, ctx.tmp / f"{name}-{n}")
         secs, count, r, cpu = _samples(ctx, d, 1)
         rss[n] = {"ingest": ing_rss, **r}
@@ -368,6 +368,20 @@ def bench_samples(ctx: Context) -> list[Result]:
     return out
 
 
+SCALING_ROUNDS = 3
+"""How many times benchmark 3c measures `build` on 1 and on 2 workers (interleaved; the least of each counts:
+on a shared machine the other tenants' load only ever adds)."""
+
+
+def shard_episodes(d: Path) -> list[int]:
+    """Episodes per ingest shard of dataset ``d`` (its trajectories files' rows, by shard)."""
+    per: dict[int, int] = {}
+    for f in _manifest(d)["stages"]["ingest"]["files"]["trajectories"]:
+        k = int(Path(f["path"]).name.split("-")[1])
+        per[k] = per.get(k, 0) + int(f["rows"])
+    return [per[k] for k in sorted(per)]
+
+
 def _samples_scaling(ctx: Context, n: int, one: tuple[float, float], start: tuple[float, float],
                      release: tuple[int, float, float]) -> list[Result]:
     """2 through `build`, and 3b/3c: 2 workers against 1, through the three commands and through `build`."""
@@ -376,23 +390,32 @@ def _samples_scaling(ctx: Context, n: int, one: tuple[float, float], start: tupl
     ref, ref_s, ref_cpu = release
     secs2, _, _, cpu2 = _samples(ctx, ctx.tmp / f"s2-{n}", 2)
     ctx.cache["samples_2w_s"] = secs2
-    shards = int(_manifest(ctx.tmp / f"s2-{n}")["stages"]["ingest"]["num_shards"])
-    b1_s, b1_cpu, b1_all, count = _through_build(ctx, ctx.tmp / f"b1-{n}", n, 1)
-    b2_s, b2_cpu, _, _ = _through_build(ctx, ctx.tmp / f"b2-{n}", n, 2)
-    for d in ("s2", "b1", "b2"):
+    per = shard_episodes(ctx.tmp / f"s2-{n}")
+    base = ctx.tmp / f"b1-{n}"
+    runs: dict[int, list[tuple[float, float, float, int]]] = {1: [], 2: []}
+    for _ in range(SCALING_ROUNDS):
+        for w in (1, 2):
+            d = ctx.tmp / f"b-{n}-{w}"
+            shutil.copytree(base, d)
+            runs[w].append(_through_build(ctx, d, n, w))
+            shutil.rmtree(d)
+    for d in ("s2", "b1"):
         shutil.rmtree(ctx.tmp / f"{d}-{n}")
+    b1_s, b1_cpu, b1_all, count = min(runs[1])
+    b2_s, b2_cpu, _, _ = min(runs[2])
     # the start-up does not split over workers: the bound by CPU seconds (wall time on a loaded machine is noise)
     bound = one_cpu / (start_cpu + (one_cpu - start_cpu) / 2) if one_cpu > start_cpu else 1.0
     build_ratio = (count / b1_cpu) / (ref / ref_cpu)
-    per_shard = f"{shards} shards ({', '.join(str(min(1000, n - 1000 * k)) for k in range(shards))} episodes)"
+    per_shard = f"{len(per)} shards ({', '.join(map(str, per))} episodes)"
+    each = "; ".join(f"{w} worker{'s' if w > 1 else ''} " + ", ".join(f"{r[0]:.2f}" for r in runs[w]) for w in (1, 2))
     return [
         Result(f"2. sample building {n} episodes, 1 worker, navida-data build", count / b1_cpu, "samples per CPU-s",
                "release loop (per CPU-s)", ref / ref_cpu, build_ratio, ">= 2x per CPU-s", build_ratio >= 2,
                note=f"`build` on the ingested dataset: chunk + build-ids + build-vln in one process, {count} samples "
-                    f"in {b1_s:.2f} s wall / {b1_cpu:.2f} s CPU from the ingest's end to the last stage's; the "
-                    f"whole process {b1_all:.2f} s CPU (start-up and the resumed ingest's hash check of its shards "
-                    f"included: {(count / b1_all) / (ref / ref_cpu):.2f}x); release loop {ref} samples in "
-                    f"{ref_s:.2f} s wall / {ref_cpu:.2f} s CPU"),
+                    f"in {b1_s:.2f} s wall / {b1_cpu:.2f} s CPU from the ingest's end to the last stage's (least of "
+                    f"{SCALING_ROUNDS}); the whole process {b1_all:.2f} s CPU (start-up and the resumed ingest's hash "
+                    f"check of its shards included: {(count / b1_all) / (ref / ref_cpu):.2f}x); release loop {ref} "
+                    f"samples in {ref_s:.2f} s wall / {ref_cpu:.2f} s CPU"),
         Result(f"3b. sample building scaling {n} episodes, three commands", one_s / secs2, "x", "1 worker (s)", one_s,
                one_s / secs2, ">= 1.7x", one_s / secs2 >= 1.7,
                note=f"1 worker {one_s:.2f} s wall / {one_cpu:.2f} s CPU, 2 workers {secs2:.2f} s wall / "
@@ -400,57 +423,11 @@ def _samples_scaling(ctx: Context, n: int, one: tuple[float, float], start: tupl
                     f"/ {start_cpu:.2f} s CPU) does not split, so 2 workers can give at most {bound:.2f}x here"),
         Result(f"3c. sample building scaling {n} episodes, navida-data build", b1_s / b2_s, "x", "1 worker (s)", b1_s,
                b1_s / b2_s, ">= 1.7x", b1_s / b2_s >= 1.7,
-               note=f"the sample stages inside `build`: 1 worker {b1_s:.2f} s wall / {b1_cpu:.2f} s CPU, 2 workers "
-                    f"{b2_s:.2f} s wall / {b2_cpu:.2f} s CPU, {per_shard}: the larger shard bounds 2 workers at "
-                    f"{n / min(1000, n):.2f}x"),
-    ]
-
-
-BALANCED_ROUNDS = 2
-"""How many times benchmark 3d measures each of its four runs (interleaved 1 and 2 workers; the least counts)."""
-
-
-def bench_scaling_balanced(ctx: Context) -> list[Result]:
-    """3d: benchmarks 3b/3c's 1,800 episodes ingested in two equal shards (``--shard-episodes 900``, not the
-    default 1,000 + 800) so that two workers have equal work: 2 workers against 1, through the three commands
-    and through `navida-data build`, and the CPU of each (what a pool of two costs beyond one process)."""
-    n = 300 if ctx.quick else 1800
-    half = (n + 1) // 2
-    base = ctx.tmp / f"bal-{n}"
-    _ingest(ctx, n, 1, base, "local", "--shard-episodes", half)
-    ann, images = navida_input(ctx, n)
-    p = ctx.tmp / f"bal-{n}.toml"
-    p.write_text(f'[ingest]\nsource = "navida"\nannotations = "{ann}"\nimages = "{images}"\n'
-                 f"max_reject_fraction = 1.0\n[ingest.shards]\nmax_episodes = {half}\n[chunk]\n[ids]\n[vln]\n")
-    three: dict[int, tuple[float, float]] = {}
-    build: dict[int, tuple[float, float]] = {}
-    for _ in range(BALANCED_ROUNDS):
-        for w in (1, 2):
-            d = ctx.tmp / f"bal-{n}-{w}"
-            shutil.copytree(base, d)
-            secs, _, _, cpu = _samples(ctx, d, w)
-            shutil.rmtree(d)
-            three[w] = min(three.get(w, (secs, cpu)), (secs, cpu))
-            shutil.copytree(base, d)
-            r = run_cli("build", p, "--out", d, "--workers", w, stages=True)
-            at = {stage: (wall, c) for stage, wall, c in r.stages}
-            got = (at["vln"][0] - at["ingest"][0], at["vln"][1] - at["ingest"][1])
-            shutil.rmtree(d)
-            build[w] = min(build.get(w, got), got)
-    shards = int(_manifest(base)["stages"]["ingest"]["num_shards"])
-    shutil.rmtree(base)
-    r3, rb = three[1][0] / three[2][0], build[1][0] / build[2][0]
-    return [
-        Result(f"3d. sample building scaling {n} episodes in {shards} equal shards, three commands", r3, "x",
-               "1 worker (s)", three[1][0], r3, ">= 1.7x", r3 >= 1.7,
-               note=f"--shard-episodes {half}: 1 worker {three[1][0]:.2f} s wall / {three[1][1]:.2f} s CPU, 2 workers "
-                    f"{three[2][0]:.2f} s wall / {three[2][1]:.2f} s CPU (least of {BALANCED_ROUNDS})"),
-        Result(f"3d. sample building scaling {n} episodes in {shards} equal shards, navida-data build", rb, "x",
-               "1 worker (s)", build[1][0], rb, ">= 1.7x", rb >= 1.7,
-               note=f"--shard-episodes {half}, the sample stages inside `build`: 1 worker {build[1][0]:.2f} s wall / "
-                    f"{build[1][1]:.2f} s CPU, 2 workers {build[2][0]:.2f} s wall / {build[2][1]:.2f} s CPU (least of "
-                    f"{BALANCED_ROUNDS}; the CPU is this process's and its finished workers': build keeps its "
-                    "workers until it ends, so theirs is not in the 2-worker figure)"),
+               note=f"the sample stages inside `build`, least of {SCALING_ROUNDS} interleaved rounds ({each} s): 1 "
+                    f"worker {b1_s:.2f} s wall / {b1_cpu:.2f} s CPU, 2 workers {b2_s:.2f} s wall / {b2_cpu:.2f} s CPU "
+                    f"(the CPU is this process's and its finished workers': build keeps its workers until it ends, "
+                    f"so theirs is not in the 2-worker figure), {per_shard}: the larger shard bounds 2 workers at "
+                    f"{n / max(per):.2f}x"),
     ]
 
 
@@ -508,13 +485,13 @@ print(json.dumps(out))
 
 
 def bench_scaling_warm(ctx: Context) -> list[Result]:
-    """3e: 3d's two equal shards, the three sample stages in ONE process that has imported everything (no
-    start-up in the figure), 1 worker against 2; with the jobs' own CPU seconds and minor page faults
-    (``ru_minflt``), summed over the six jobs, to show what a fresh worker process costs each job."""
+    """3e: the default two equal shards of 1,800 episodes, the three sample stages in ONE process that has
+    imported everything (no start-up in the figure), 1 worker against 2; with the jobs' own CPU seconds and
+    minor page faults (``ru_minflt``), summed over the six jobs, to show what a fresh worker process costs
+    each job."""
     n = 300 if ctx.quick else 1800
-    half = (n + 1) // 2
     base = ctx.tmp / f"warm-{n}"
-    _ingest(ctx, n, 1, base, "local", "--shard-episodes", half)
+    _ingest(ctx, n, 1, base)
     p = subprocess.run([sys.executable, "-c", _WARM, str(base), str(ctx.tmp / f"warm-{n}-run"), "3"], cwd=ROOT,
                        capture_output=True, text=True, env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
     shutil.rmtree(base)
@@ -697,5 +674,5 @@ def bench_extrapolation(ctx: Context) -> list[Result]:
     return out
 
 
-BENCHMARKS = [bench_ingest, bench_samples, bench_scaling_balanced, bench_scaling_warm, bench_ray, bench_ray_long,
+BENCHMARKS = [bench_ingest, bench_samples, bench_scaling_warm, bench_ray, bench_ray_long,
               bench_hpac, bench_extrapolation]

@@ -17,6 +17,7 @@ records, so a job that runs twice (a Ray retry after a node died) is harmless.
 
 from __future__ import annotations
 
+import gc
 import multiprocessing as mp
 import os
 import signal
@@ -169,6 +170,19 @@ def _worker_died(procs: dict[int, Any], slots: Any, jobs: dict[int, Any]) -> Wor
     return WorkerDied(describe_job(jobs[index]), _how(codes[pid]))
 
 
+def _submit(pool: ProcessPoolExecutor, fn: Callable[..., R], *args: Any) -> Future[R]:
+    """``pool.submit``; the first submit forks the pool's workers, with the garbage collector's objects
+    frozen for the fork (``gc.freeze``): a worker's collections then skip every object it inherited,
+    instead of touching (and so copying) each of their pages; the parent unfreezes its own at once."""
+    if getattr(pool, "_executor_manager_thread", True) is not None or os.environ.get("NAVIDA_NO_FREEZE"):
+        return pool.submit(fn, *args)
+    gc.freeze()
+    try:
+        return pool.submit(fn, *args)
+    finally:
+        gc.unfreeze()
+
+
 class LocalEngine:
     """A process pool on this machine (fork where available); ``workers <= 1`` runs in-process.
 
@@ -230,7 +244,7 @@ class LocalEngine:
         try:
             for index, job in enumerate(jobs):
                 in_flight[index] = job
-                window.append((index, pool.submit(_tracked_call, fn, index, job)))
+                window.append((index, _submit(pool, _tracked_call, fn, index, job)))
                 if len(window) >= 4 * n:
                     yield result()
             while window:

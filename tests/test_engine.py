@@ -81,6 +81,25 @@ def test_a_kept_pool_serves_the_next_map_until_closed_and_an_error_drops_it():
     assert mp.active_children() == []
 
 
+def freeze_count(_: int) -> int:
+    import gc
+
+    time.sleep(0.02)
+    return gc.get_freeze_count()
+
+
+@pytest.mark.skipif("fork" not in mp.get_all_start_methods(), reason="workers are forked only where fork exists")
+def test_pool_workers_are_forked_with_the_parents_objects_frozen_and_the_parent_is_unfrozen():
+    import gc
+
+    ballast = [[i] for i in range(10_000)]  # objects the garbage collector tracks, alive at the fork
+    assert gc.get_freeze_count() == 0
+    counts = list(LocalEngine(2).map(freeze_count, range(4)))
+    assert min(counts) >= len(ballast)     # a worker's collections skip what it inherited
+    assert gc.get_freeze_count() == 0      # the parent's objects are collectable again
+    del ballast
+
+
 def navida_input(root: Path, n: int = 12, bad: int = 5) -> NavidaSource:
     """A NaVIDA-layout input of ``n`` small episodes; episode ``bad`` has too few frames."""
     lines = [navida_line(f"e{i}", f"v{i}", [1, 2, 1, 0]) for i in range(n)]

@@ -117,7 +117,7 @@ from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from navida_data.sources.base import TaskSize  # noqa: E402
-from navida_data.stages.ingest import changes, plan_shards  # noqa: E402
+from navida_data.stages.ingest import changes, even_cap, plan_shards  # noqa: E402
 from tests.fixtures import navida_line, write_navida  # noqa: E402
 
 
@@ -134,6 +134,13 @@ def test_plan_shards_closes_by_episodes_and_by_bytes():
     assert plan_shards([], 5) == [range(0, 0)]
     unknown = [TaskSize(1, None, None)] * 5  # the synthetic source: by count only
     assert [(r.start, r.stop) for r in plan_shards(unknown, 2, 1, 1)] == [(0, 2), (2, 4), (4, 5)]
+    # the fewest shards, as even as episodes allow: 1,800 at 1,000 at most give 900 + 900, not 1,000 + 800;
+    # each split's run on its own (90 train at 60 at most: 45 + 45; then 10 val_unseen: one shard)
+    eighteen = [TaskSize(1, 60, 4000 * 60)] * 1800
+    assert [(r.start, r.stop) for r in plan_shards(eighteen, 1000)] == [(0, 900), (900, 1800)]
+    runs = [TaskSize(1, None, None, "train")] * 90 + [TaskSize(1, None, None, "val_unseen")] * 10
+    assert [(r.start, r.stop) for r in plan_shards(runs, 60)] == [(0, 45), (45, 90), (90, 100)]
+    assert [(r.start, r.stop) for r in plan_shards(unknown, 4)] == [(0, 3), (3, 5)]
 
 
 @settings(max_examples=200, deadline=None)
@@ -145,18 +152,26 @@ def test_plan_shards_properties(raw, max_episodes, max_bytes, max_frames):
     plan = plan_shards(sizes, max_episodes, max_bytes, max_frames)
     assert plan[0].start == 0 and plan[-1].stop == len(sizes)
     assert all(a.stop == b.start for a, b in zip(plan, plan[1:]))
-    def full(part):
-        return (sum(s.episodes for s in part) >= max_episodes
+    episodes = sum(s.episodes for s in sizes)  # one split here: one run
+
+    def full(part, cap):
+        return (sum(s.episodes for s in part) >= cap
                 or (max_bytes is not None and sum(s.bytes or 0 for s in part) >= max_bytes)
                 or (max_frames is not None and sum(s.frames or 0 for s in part) >= max_frames))
 
     for r in plan[:-1]:
         part = sizes[r.start:r.stop]
         assert sum(s.episodes for s in part) >= 1 and sizes[r.stop].episodes == 1  # closed before an episode
-        assert full(part)  # a shard closes only when a cap is reached ...
+        assert full(part, even_cap(episodes, max_episodes))  # a shard closes only when a cap is reached ...
         last = max(i for i, s in enumerate(part) if s.episodes)
-        assert not full(part[:last]) or not any(s.episodes for s in part[:last])  # ... and not earlier
+        assert (not full(part[:last], even_cap(episodes, max_episodes))
+                or not any(s.episodes for s in part[:last]))  # ... and not earlier
+    assert all(sum(s.episodes for s in sizes[r.start:r.stop]) <= max_episodes for r in plan)  # the cap holds
     assert plan_shards(sizes, max_episodes, max_bytes, max_frames) == plan  # pure
+    if max_bytes is None and max_frames is None:  # by count alone: the fewest shards, none more than one apart
+        per = [sum(s.episodes for s in sizes[r.start:r.stop]) for r in plan]
+        assert len(plan) == max(1, -(-episodes // max_episodes))
+        assert max(per) - min(per) <= 1 or episodes == 0
 
 
 class Rows:

@@ -23,8 +23,8 @@ def with_val(tmp_path_factory):
 
 def test_shards_hold_one_split_each():
     sizes = [TaskSize(1, None, None, s) for s in ["train", "train", "val", "train", "train", "train", "train"]]
-    assert plan_shards(sizes, 3) == [range(0, 2), range(2, 3), range(3, 6), range(6, 7)]
-    assert plan_shards([TaskSize()] * 4, 3) == [range(0, 3), range(3, 4)]  # no split known: sizes only
+    assert plan_shards(sizes, 3) == [range(0, 2), range(2, 3), range(3, 5), range(5, 7)]  # 4 train: 2 + 2
+    assert plan_shards([TaskSize()] * 4, 3) == [range(0, 2), range(2, 4)]  # no split known: sizes only
 
 
 def test_each_split_loads_on_its_own_and_train_holds_no_val_episode(with_val):

@@ -2,8 +2,9 @@
 
 Planning (in the main process, a pass over the annotations and the frame directories' listings)
 gives the tasks in input order; :func:`plan_shards` assigns them to shards, closing a shard at a
-task boundary once it holds ``max_episodes`` episodes, or, where the source knows its frame files
-before loading them, ``max_rows`` frames or ``max_bytes`` of frame files. Each shard is then one job
+task boundary once it holds its even share of its split's episodes (the fewest shards of at most
+``max_episodes``: 1,800 give 900 + 900), or, where the source knows its frame files before loading
+them, ``max_rows`` frames or ``max_bytes`` of frame files. Each shard is then one job
 of the one stage runner (:mod:`navida_data.stages.runner`: ingest supplies its key, the hash of its
 identity, its jobs and its reduce, :func:`_finish`): it loads its own episodes and writes its own
 trajectories and frames files, then the runner its progress record, so frame bytes never travel
@@ -71,7 +72,8 @@ class IngestConfig:
     max_reject_fraction: float = option(0.01, ge=0.0, le=1.0,
                                         help="Fail when more than this fraction of episodes is rejected.")
     max_episodes: int = option(DEFAULT_SHARD_EPISODES, ge=1, table="shards", flags=("--shard-episodes",),
-                               help="Episodes per shard at most.")
+                               help="Episodes per shard at most (each split in the fewest such shards, as "
+                                    "equal as episodes allow).")
     writer: WriterConfig = option(default_factory=WriterConfig, group=True)
 
     def __post_init__(self) -> None:
@@ -94,23 +96,53 @@ class IngestResult:
     trajectories_without_frames: int = 0
 
 
+def _runs(sizes: Sequence[TaskSize]) -> list[range]:
+    """The tasks in runs of one split (a task of no split, None, joins the run it falls in)."""
+    out: list[range] = []
+    start = 0
+    split: str | None = None
+    for i, s in enumerate(sizes):
+        if s.split is not None and split is not None and s.split != split:
+            out.append(range(start, i))
+            start, split = i, None
+        if s.episodes and s.split is not None:
+            split = s.split
+    out.append(range(start, len(sizes)))
+    return out
+
+
+def even_cap(episodes: int, max_episodes: int) -> int:
+    """The episodes per shard that spread ``episodes`` as evenly as the fewest shards of at most
+    ``max_episodes`` allow: 1,800 episodes at 1,000 at most give two shards of 900, not 1,000 + 800."""
+    if episodes <= max_episodes:
+        return max_episodes
+    return -(-episodes // -(-episodes // max_episodes))
+
+
 def plan_shards(sizes: Sequence[TaskSize], max_episodes: int, max_bytes: int | None = None,
                 max_frames: int | None = None) -> list[range]:
     """Assign tasks (in input order) to shards: consecutive task ranges covering every task.
 
-    A shard closes before a task once it holds ``max_episodes`` episodes, or ``max_frames`` frames,
-    or ``max_bytes`` of frame files (the last two only count where a task's size is known), or when
-    the task is of another split than the shard's episodes (so each shard holds one split and the
-    card can map every split to its own files). A shard never closes before it holds an episode, so
-    rejects known at planning join the next episode's shard. No tasks give one empty shard.
+    Each run of one split's tasks is cut into the fewest shards of at most ``max_episodes`` episodes,
+    as even as episodes allow (:func:`even_cap`: equal shards keep every worker busy to the end). A
+    shard closes before a task once it holds that many episodes, or ``max_frames`` frames, or
+    ``max_bytes`` of frame files (the last two only count where a task's size is known), or when the
+    task is of another split than the shard's episodes (so each shard holds one split and the card can
+    map every split to its own files). A shard never closes before it holds an episode, so rejects
+    known at planning join the next episode's shard. No tasks give one empty shard.
     """
     if max_episodes < 1:
         raise ValueError("max_episodes must be >= 1")
+    caps = [0] * len(sizes)
+    for run in _runs(sizes):
+        cap = even_cap(sum(sizes[i].episodes for i in run), max_episodes)
+        for i in run:
+            caps[i] = cap
     out: list[range] = []
     start = episodes = frames = nbytes = 0
     split: str | None = None
     for i, s in enumerate(sizes):
-        full = (episodes >= max_episodes or (max_frames is not None and frames >= max_frames)
+        full = (episodes >= caps[start] or (max_frames is not None and frames >= max_frames)
                 or (max_bytes is not None and nbytes >= max_bytes)
                 or (s.split is not None and split is not None and s.split != split))
         if episodes and full and s.episodes:

@@ -174,7 +174,7 @@ def _submit(pool: ProcessPoolExecutor, fn: Callable[..., R], *args: Any) -> Futu
     """``pool.submit``; the first submit forks the pool's workers, with the garbage collector's objects
     frozen for the fork (``gc.freeze``): a worker's collections then skip every object it inherited,
     instead of touching (and so copying) each of their pages; the parent unfreezes its own at once."""
-    if getattr(pool, "_executor_manager_thread", True) is not None or os.environ.get("NAVIDA_NO_FREEZE"):
+    if getattr(pool, "_executor_manager_thread", True) is not None:  # its workers are forked already
         return pool.submit(fn, *args)
     gc.freeze()
     try:

@@ -117,7 +117,7 @@ from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from navida_data.sources.base import TaskSize  # noqa: E402
-from navida_data.stages.ingest import changes, even_cap, plan_shards  # noqa: E402
+from navida_data.stages.ingest import changes, even_sizes, plan_shards  # noqa: E402
 from tests.fixtures import navida_line, write_navida  # noqa: E402
 
 
@@ -141,6 +141,8 @@ def test_plan_shards_closes_by_episodes_and_by_bytes():
     runs = [TaskSize(1, None, None, "train")] * 90 + [TaskSize(1, None, None, "val_unseen")] * 10
     assert [(r.start, r.stop) for r in plan_shards(runs, 60)] == [(0, 45), (45, 90), (90, 100)]
     assert [(r.start, r.stop) for r in plan_shards(unknown, 4)] == [(0, 3), (3, 5)]
+    assert even_sizes(1800, 1000) == [900, 900] and even_sizes(16, 3) == [3, 3, 3, 3, 2, 2]
+    assert even_sizes(5, 5) == [5] and even_sizes(6, 5) == [3, 3]
 
 
 @settings(max_examples=200, deadline=None)
@@ -159,13 +161,14 @@ def test_plan_shards_properties(raw, max_episodes, max_bytes, max_frames):
                 or (max_bytes is not None and sum(s.bytes or 0 for s in part) >= max_bytes)
                 or (max_frames is not None and sum(s.frames or 0 for s in part) >= max_frames))
 
-    for r in plan[:-1]:
+    share = even_sizes(episodes, max_episodes)
+    for nth, r in enumerate(plan[:-1]):
         part = sizes[r.start:r.stop]
+        cap = share[min(nth, len(share) - 1)]
         assert sum(s.episodes for s in part) >= 1 and sizes[r.stop].episodes == 1  # closed before an episode
-        assert full(part, even_cap(episodes, max_episodes))  # a shard closes only when a cap is reached ...
+        assert full(part, cap)  # a shard closes only when a cap (its share of the episodes) is reached ...
         last = max(i for i, s in enumerate(part) if s.episodes)
-        assert (not full(part[:last], even_cap(episodes, max_episodes))
-                or not any(s.episodes for s in part[:last]))  # ... and not earlier
+        assert not full(part[:last], cap) or not any(s.episodes for s in part[:last])  # ... and not earlier
     assert all(sum(s.episodes for s in sizes[r.start:r.stop]) <= max_episodes for r in plan)  # the cap holds
     assert plan_shards(sizes, max_episodes, max_bytes, max_frames) == plan  # pure
     if max_bytes is None and max_frames is None:  # by count alone: the fewest shards, none more than one apart
@@ -410,3 +413,25 @@ def test_overwrite_clears_by_the_one_rule_named_stages_included(tmp_path, monkey
     with pytest.raises(DatasetError, match=r"--overwrite refused.*notes\.txt"):
         run_ingest(src, d3, IngestConfig(max_episodes=2), overwrite=True, engine=1)
     assert files(d3) == before
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(["train", "val_unseen"]), st.integers(1, 40)), min_size=1, max_size=6),
+       st.integers(1, 12))
+def test_plan_shards_splits_each_run_of_a_split_into_the_fewest_even_shards(runs, max_episodes):
+    sizes = [TaskSize(1, None, None, split) for split, n in runs for _ in range(n)]
+    plan = plan_shards(sizes, max_episodes)
+    assert all(len({sizes[i].split for i in r}) == 1 for r in plan)  # one split per shard
+    # the maximal runs of one split (neighbouring runs of the same split are one run)
+    merged: list[list[int]] = []
+    for split, n in runs:
+        if merged and sizes[merged[-1][0]].split == split:
+            merged[-1][1] += n
+        else:
+            merged.append([len([t for m in merged for t in range(m[1])]), n])
+    at = 0
+    for _, n in merged:
+        mine = [r for r in plan if at <= r.start < at + n]
+        assert sum(len(r) for r in mine) == n and len(mine) == -(-n // max_episodes)
+        assert max(map(len, mine)) - min(map(len, mine)) <= 1 and max(map(len, mine)) <= max_episodes
+        at += n

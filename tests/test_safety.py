@@ -883,3 +883,27 @@ def test_arbitrary_ingest_records_and_plans_are_valid_or_ignored(tmp_path_factor
         assert rec is None or (isinstance(rec["shard"], int) and isinstance(rec["files"], dict))
         plan = load_plan(d / "r.json")
         assert plan is None or (isinstance(plan["key"], str) and isinstance(plan["identity"], dict))
+
+
+def test_a_record_is_checked_once_per_content_and_a_rewrite_in_place_is_checked_anew(tmp_path, monkeypatch):
+    import navida_data.storage.state as state
+
+    good = {"key": "k", "shard": 0, "files": {"ids": []}, "counts": {"samples": 1}}
+    bad = {**good, "shard": "0"}                                  # a count as a string: not a record
+    g, b = json.dumps(good).encode(), json.dumps(bad).encode()
+    b = b.replace(b'"0"', b'"x"')
+    g = g.replace(b'"k"', b'"kkk"')                             # the same size, so only the content tells them apart
+    assert len(g) == len(b)
+    checks = []
+    real = state._record_error
+    monkeypatch.setattr(state, "_record_error", lambda doc, model: checks.append(1) or real(doc, model))
+    p = tmp_path / "shard-00000.json"
+    p.write_bytes(g)
+    assert state.load_progress(p)["shard"] == 0
+    assert state.load_progress(p)["shard"] == 0 and len(checks) == 1      # unchanged: parsed, not checked again
+    with open(p, "r+b") as f:                                              # rewritten in place, within the same tick
+        f.write(b)
+    assert state.load_progress(p) is None and len(checks) == 2
+    p.write_bytes(g)
+    assert state.load_progress(p)["shard"] == 0 and len(checks) == 2
+    assert state.load_ingest_record(p) is None and len(checks) == 3       # checked per model

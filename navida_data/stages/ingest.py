@@ -111,12 +111,15 @@ def _runs(sizes: Sequence[TaskSize]) -> list[range]:
     return out
 
 
-def even_cap(episodes: int, max_episodes: int) -> int:
-    """The episodes per shard that spread ``episodes`` as evenly as the fewest shards of at most
-    ``max_episodes`` allow: 1,800 episodes at 1,000 at most give two shards of 900, not 1,000 + 800."""
+def even_sizes(episodes: int, max_episodes: int) -> list[int]:
+    """The episodes of each shard when ``episodes`` go into the fewest shards of at most
+    ``max_episodes``, as even as episodes allow: 1,800 at 1,000 at most give [900, 900], not
+    [1000, 800]; 16 at 3 give [3, 3, 3, 3, 2, 2]."""
     if episodes <= max_episodes:
-        return max_episodes
-    return -(-episodes // -(-episodes // max_episodes))
+        return [max_episodes]  # one shard (a run of rejects only: none)
+    k = -(-episodes // max_episodes)
+    q, r = divmod(episodes, k)
+    return [q + 1] * r + [q] * (k - r)
 
 
 def plan_shards(sizes: Sequence[TaskSize], max_episodes: int, max_bytes: int | None = None,
@@ -124,29 +127,34 @@ def plan_shards(sizes: Sequence[TaskSize], max_episodes: int, max_bytes: int | N
     """Assign tasks (in input order) to shards: consecutive task ranges covering every task.
 
     Each run of one split's tasks is cut into the fewest shards of at most ``max_episodes`` episodes,
-    as even as episodes allow (:func:`even_cap`: equal shards keep every worker busy to the end). A
-    shard closes before a task once it holds that many episodes, or ``max_frames`` frames, or
-    ``max_bytes`` of frame files (the last two only count where a task's size is known), or when the
-    task is of another split than the shard's episodes (so each shard holds one split and the card can
-    map every split to its own files). A shard never closes before it holds an episode, so rejects
-    known at planning join the next episode's shard. No tasks give one empty shard.
+    as even as episodes allow (:func:`even_sizes`: equal shards keep every worker busy to the end). A
+    shard closes before a task once it holds its share of its run's episodes, or ``max_frames``
+    frames, or ``max_bytes`` of frame files (the last two only count where a task's size is known;
+    the shards after one they close take the shares that are left), or when the task is of another
+    split than the shard's episodes (so each shard holds one split and the card can map every split
+    to its own files). A shard never closes before it holds an episode, so rejects known at planning
+    join the next episode's shard. No tasks give one empty shard.
     """
     if max_episodes < 1:
         raise ValueError("max_episodes must be >= 1")
-    caps = [0] * len(sizes)
-    for run in _runs(sizes):
-        cap = even_cap(sum(sizes[i].episodes for i in run), max_episodes)
+    run_of = [0] * len(sizes)
+    shares: list[list[int]] = []
+    for n, run in enumerate(_runs(sizes)):
+        shares.append(even_sizes(sum(sizes[i].episodes for i in run), max_episodes))
         for i in run:
-            caps[i] = cap
+            run_of[i] = n
     out: list[range] = []
-    start = episodes = frames = nbytes = 0
+    start = episodes = frames = nbytes = nth = 0
     split: str | None = None
     for i, s in enumerate(sizes):
-        full = (episodes >= caps[start] or (max_frames is not None and frames >= max_frames)
+        share = shares[run_of[start]]
+        full = (episodes >= share[min(nth, len(share) - 1)]
+                or (max_frames is not None and frames >= max_frames)
                 or (max_bytes is not None and nbytes >= max_bytes)
                 or (s.split is not None and split is not None and s.split != split))
         if episodes and full and s.episodes:
             out.append(range(start, i))
+            nth = nth + 1 if run_of[i] == run_of[start] else 0
             start, episodes, frames, nbytes, split = i, 0, 0, 0, None
         episodes += s.episodes
         frames += s.frames or 0

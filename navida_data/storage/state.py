@@ -13,6 +13,7 @@ A progress record or plan that fails the same checks is treated as absent: its s
 
 from __future__ import annotations
 
+import hashlib
 import json
 import types
 import typing
@@ -275,21 +276,42 @@ def read_json(path: Path) -> Any:
         return None
 
 
+_CHECKED: dict[tuple[Any, bytes], None] = {}
+"""The records (their model, and a BLAKE2b digest of their bytes) that passed their model's check: a
+record read again unchanged (every stage of a build reads each ingest shard's record, about 2 ms of
+checking each at 1,000 episodes) is parsed but not checked again. By content, not by file times, which
+the kernel keeps only to its clock tick: a record rewritten in place within one tick is checked anew."""
+
+_CHECKED_MAX = 16_384
+
+
+def _load_record(path: Path, model: Any) -> Any:
+    """The record at ``path`` if it is one of ``model``, else None (see :data:`_CHECKED`)."""
+    try:
+        data = path.read_bytes()
+        doc = json.loads(data)
+    except (OSError, ValueError, RecursionError):
+        return None
+    seen = (model, hashlib.blake2b(data, digest_size=16).digest())
+    if seen in _CHECKED:
+        return doc
+    if _record_error(doc, model):
+        return None
+    if len(_CHECKED) >= _CHECKED_MAX:
+        _CHECKED.clear()
+    _CHECKED[seen] = None
+    return doc
+
+
 def load_progress(path: Path) -> ProgressRecord | None:
     """A sample stage's progress record, or None when it is missing or not a valid record."""
-    doc = read_json(path)
-    if doc is None or _record_error(doc, ProgressRecord):
-        return None
-    out: ProgressRecord = doc
+    out: ProgressRecord | None = _load_record(path, ProgressRecord)
     return out
 
 
 def load_ingest_record(path: Path) -> IngestShardRecord | None:
     """An ingest shard's progress record, or None when it is missing or not a valid record."""
-    doc = read_json(path)
-    if doc is None or _record_error(doc, IngestShardRecord):
-        return None
-    out: IngestShardRecord = doc
+    out: IngestShardRecord | None = _load_record(path, IngestShardRecord)
     return out
 
 

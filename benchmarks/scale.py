@@ -368,9 +368,31 @@ def bench_samples(ctx: Context) -> list[Result]:
     return out
 
 
-SCALING_ROUNDS = 3
+SCALING_ROUNDS = 5
 """How many times benchmark 3c measures `build` on 1 and on 2 workers (interleaved; the least of each counts:
 on a shared machine the other tenants' load only ever adds)."""
+
+
+def _python_work(_: int) -> float:
+    """About 0.3 s of the kind of work the sample stages do (lists of dicts and strings); its own wall time."""
+    t = time.perf_counter()
+    for _ in range(3):
+        rows = [{"id": f"ep{i:05d}", "step": i, "subs": [i, i + 1]} for i in range(100_000)]
+        del rows
+    return time.perf_counter() - t
+
+
+def machine_scaling(rounds: int = SCALING_ROUNDS) -> tuple[float, float]:
+    """What this machine gives two processes at once: (the least time of the same Python work alone, the
+    least time of the slower of two copies of it running side by side), over ``rounds`` interleaved rounds.
+    On a virtual machine whose two cores share the host with others, two busy processes can each run slower
+    than one: the ratio 2 x alone / side by side is the ceiling of any 2-worker speed-up measured with it."""
+    alone, both = [], []
+    with Pool(2) as pool:
+        for _ in range(rounds):
+            alone.append(pool.apply(_python_work, (0,)))
+            both.append(max(pool.map(_python_work, (0, 1), chunksize=1)))
+    return min(alone), min(both)
 
 
 def shard_episodes(d: Path) -> list[int]:
@@ -403,6 +425,7 @@ def _samples_scaling(ctx: Context, n: int, one: tuple[float, float], start: tupl
         shutil.rmtree(ctx.tmp / f"{d}-{n}")
     b1_s, b1_cpu, b1_all, count = min(runs[1])
     b2_s, b2_cpu, _, _ = min(runs[2])
+    alone, both = machine_scaling()
     # the start-up does not split over workers: the bound by CPU seconds (wall time on a loaded machine is noise)
     bound = one_cpu / (start_cpu + (one_cpu - start_cpu) / 2) if one_cpu > start_cpu else 1.0
     build_ratio = (count / b1_cpu) / (ref / ref_cpu)
@@ -427,7 +450,9 @@ def _samples_scaling(ctx: Context, n: int, one: tuple[float, float], start: tupl
                     f"worker {b1_s:.2f} s wall / {b1_cpu:.2f} s CPU, 2 workers {b2_s:.2f} s wall / {b2_cpu:.2f} s CPU "
                     f"(the CPU is this process's and its finished workers': build keeps its workers until it ends, "
                     f"so theirs is not in the 2-worker figure), {per_shard}: the larger shard bounds 2 workers at "
-                    f"{n / max(per):.2f}x"),
+                    f"{n / max(per):.2f}x; the machine's own ceiling in this run (the same Python work alone "
+                    f"{alone:.3f} s, two copies side by side {both:.3f} s, least of {SCALING_ROUNDS}) is "
+                    f"{2 * alone / both:.2f}x"),
     ]
 
 

@@ -50,7 +50,7 @@ def test_shards_are_byte_identical_whatever_the_workers(tmp_path):
     run_ingest(SyntheticSource(CFG), b, IngestConfig(max_episodes=3), engine=2)
     ta = tree(a)
     assert ta == tree(b)
-    assert sum(k.startswith("frames/") for k in ta) == 3  # 3 + 3 + 1 episodes
+    assert sum(k.startswith("frames/") for k in ta) == 3  # 3 + 2 + 2 episodes (as even as 7 at 3 allow)
 
 
 def test_interrupted_ingest_resumes_to_the_same_bytes(tmp_path):
@@ -59,10 +59,10 @@ def test_interrupted_ingest_resumes_to_the_same_bytes(tmp_path):
     with pytest.raises(KeyboardInterrupt):
         run_ingest(Interrupted(CFG, at=5), b, IngestConfig(max_episodes=3), engine=1)
     assert "ingest" not in load_manifest(b)["stages"]  # claimed as a dataset, ingest not recorded
-    assert len(list((b / layout.PROGRESS_DIR / "ingest").glob("shard-*.json"))) == 1
+    assert len(list((b / layout.PROGRESS_DIR / "ingest").glob("shard-*.json"))) == 2  # episodes 0-2 and 3-4
     assert not list(b.rglob("*.tmp-*"))
     res = run_ingest(SyntheticSource(CFG), b, IngestConfig(max_episodes=3), engine=1)
-    assert res.resumed_shards == 1
+    assert res.resumed_shards == 2
     assert tree(a) == tree(b)
 
 

@@ -907,3 +907,21 @@ def test_a_record_is_checked_once_per_content_and_a_rewrite_in_place_is_checked_
     p.write_bytes(g)
     assert state.load_progress(p)["shard"] == 0 and len(checks) == 2
     assert state.load_ingest_record(p) is None and len(checks) == 3       # checked per model
+
+
+def test_a_manifest_is_checked_once_per_content_and_a_damaged_one_is_refused_at_once(tmp_path, monkeypatch):
+    import navida_data.storage.state as state
+    from navida_data.errors import DatasetError
+    from navida_data.storage.manifest import load_manifest, new_manifest
+
+    checks = []
+    real = state.manifest_error
+    monkeypatch.setattr(state, "manifest_error", lambda doc: checks.append(1) or real(doc))
+    (tmp_path / "manifest.json").write_text(json.dumps(new_manifest()))
+    assert load_manifest(tmp_path)["stages"] == {} and load_manifest(tmp_path)["stages"] == {}
+    assert len(checks) == 1                                   # read twice unchanged: checked once
+    bad = {**new_manifest(), "stages": {"chunk": {"complete": "yes"}}}
+    (tmp_path / "manifest.json").write_text(json.dumps(bad))
+    with pytest.raises(DatasetError, match="not a valid manifest"):
+        load_manifest(tmp_path)
+    assert len(checks) == 2

@@ -35,7 +35,8 @@ def load_manifest(root: Path, required: bool = True) -> Manifest:
                                f"Create one with `navida-data ingest ... --out {root}`")
         return new_manifest()
     try:
-        doc = json.loads(path.read_bytes())
+        data = path.read_bytes()
+        doc = json.loads(data)
     except OSError as e:
         raise DatasetError(f"{path}: cannot read: {e.strerror or e}") from None
     except (ValueError, RecursionError) as e:
@@ -51,7 +52,7 @@ def load_manifest(root: Path, required: bool = True) -> Manifest:
         raise DatasetError(f"{path}: schema v{doc.get('schema_version')} is not read by navida-data {__version__} "
                            f"(schema v{SCHEMA_VERSION}: {SCHEMA_CHANGES}); rebuild the dataset with "
                            f"`navida-data build PIPELINE.toml --out {root} --overwrite`")
-    return check_manifest(doc, path, root)
+    return check_manifest(doc, path, root, data)
 
 
 SCHEMA_CHANGES = "frames.image is a datasets Image struct {bytes, path} where v2 stored plain binary"

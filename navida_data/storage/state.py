@@ -245,15 +245,23 @@ def manifest_error(doc: Any) -> str | None:
     return None
 
 
-def check_manifest(doc: Any, path: Path, root: Path) -> Manifest:
-    """``doc`` as a :class:`Manifest`, or a :class:`DatasetError` naming the field and how to recover."""
+def check_manifest(doc: Any, path: Path, root: Path, data: bytes | None = None) -> Manifest:
+    """``doc`` as a :class:`Manifest`, or a :class:`DatasetError` naming the field and how to recover;
+    ``data``, the bytes ``doc`` was parsed from, skips the check of a manifest checked before unchanged
+    (see :data:`_CHECKED`: a build reads its manifest a few times per stage)."""
+    seen = (Manifest, hashlib.blake2b(data, digest_size=16).digest()) if data is not None else None
+    if seen is not None and seen in _CHECKED:
+        out: Manifest = doc
+        return out
     err = manifest_error(doc)
     if err is not None:
         raise DatasetError(f"{path} is not a valid manifest ({err}); it was changed or damaged: restore it, or "
                            f"rebuild the dataset with --overwrite (e.g. `navida-data build PIPELINE.toml --out "
                            f"{root} --overwrite`), which removes only what the dataset owns")
-    out: Manifest = doc
-    return out
+    if seen is not None:
+        _remember(seen)
+    checked: Manifest = doc
+    return checked
 
 
 def _record_error(doc: Any, model: Any) -> str | None:
@@ -277,7 +285,7 @@ def read_json(path: Path) -> Any:
 
 
 _CHECKED: dict[tuple[Any, bytes], None] = {}
-"""The records (their model, and a BLAKE2b digest of their bytes) that passed their model's check: a
+"""The records and manifests (their model, and a BLAKE2b digest of their bytes) that passed their check: a
 record read again unchanged (every stage of a build reads each ingest shard's record, about 2 ms of
 checking each at 1,000 episodes) is parsed but not checked again. By content, not by file times, which
 the kernel keeps only to its clock tick: a record rewritten in place within one tick is checked anew."""
@@ -297,10 +305,14 @@ def _load_record(path: Path, model: Any) -> Any:
         return doc
     if _record_error(doc, model):
         return None
+    _remember(seen)
+    return doc
+
+
+def _remember(seen: tuple[Any, bytes]) -> None:
     if len(_CHECKED) >= _CHECKED_MAX:
         _CHECKED.clear()
     _CHECKED[seen] = None
-    return doc
 
 
 def load_progress(path: Path) -> ProgressRecord | None:

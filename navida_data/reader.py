@@ -17,7 +17,7 @@ NaVIDA trains unless told otherwise; a frame referenced by several samples is de
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,8 +31,8 @@ from navida_data.errors import ConfigError, DatasetError
 from navida_data.storage import layout
 from navida_data.storage.manifest import load_manifest
 from navida_data.storage.model import FileEntry
-from navida_data.storage.schemas import check_schema, image_bytes
-from navida_data.storage.shards import iter_batches, read_table, shard_files, table_schema_name
+from navida_data.storage.schemas import check_schema, image_bytes, image_bytes_array
+from navida_data.storage.shards import iter_batches, read_shard, read_table, shard_files, table_schema_name
 
 DEFAULT_SIZE = (308, 252)
 """NaVIDA's training resolution, (width, height): its collate resizes every image to it."""
@@ -80,6 +80,23 @@ def decode_image(data: bytes, decode: Decode = Decode(), where: str = "image") -
     if decode.size is not None and (img.shape[1], img.shape[0]) != tuple(decode.size):
         img = cv2.resize(img, tuple(decode.size), interpolation=INTERPOLATIONS[decode.interpolation])
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def decode_frame_rows(root: Path, shard: int, rows: Sequence[int], decode: Decode) -> np.ndarray:
+    """The frames at ``rows`` (row numbers, in that order) of shard ``shard``'s frames table, decoded as
+    ``decode`` says: one (len(rows), H, W, 3) ``uint8`` array. The unit of work of
+    :func:`navida_data.train.data.frame_cache`'s pool (this module imports no torch: a spawned worker starts
+    fast)."""
+    table = read_shard(root, "frames", shard, columns=["episode_id", "step", "image"])
+    blobs = image_bytes_array(table.column("image"))
+    eps, steps = table.column("episode_id"), table.column("step")
+    out: np.ndarray | None = None
+    for n, j in enumerate(rows):
+        img = decode_image(blobs[j].as_py(), decode, f"{root}: frame {steps[j]} of episode {eps[j]}")
+        if out is None:
+            out = np.empty((len(rows), *img.shape), np.uint8)
+        out[n] = img
+    return out if out is not None else np.empty((0, 0, 0, 3), np.uint8)
 
 
 class ShardFrames:

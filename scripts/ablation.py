@@ -44,25 +44,31 @@ RESAMPLES = 10000
 GOALS = (("success", "SR", 0.40, 100, 1), ("ndtw", "nDTW", 0.60, 100, 1), ("ids_score", "IDS score", 0.5, 1, 3))
 """The issue's goals for the reference model: (metric, label, at least, scale, digits); and training <= 30 min."""
 GOAL_TRAIN_MIN = 30.0
-REFERENCE_ARGS: tuple[str, ...] = ("--targets", "canonical", "--ids-pair", "--lr-patience", "4", "--patience", "12")
+REFERENCE_ARGS: tuple[str, ...] = (
+    "--targets", "canonical", "--ids-pair", "--ids-corr", "--schedule", "cosine", "--patience", "0",
+    "--ids-ratio", "0.75", "--val-ids", "--holdout", "100", "--eval-every", "250", "--threads", "2")
 """Options of the reference model's ``navida-data train`` beyond its defaults (the ablation's runs keep the
-defaults: the comparison is between objectives, at equal settings). With 3,580 training episodes the default
-plateau rule (a halving per 2 stalled evaluations) had halved the learning rate 7 times by step 4,700 and
-stopped there; canonical targets and the pair CNN raised the IDS score from 0.18 to 0.29 and nDTW from
-58.7 to 61.3 at the defaults (SR 32.5 and 30.8, within the seeds' spread)."""
+defaults: the comparison is between objectives, at equal settings). Canonical targets, the pair CNN and the
+cost volume carry the IDS score (0.18 -> 0.29 -> 0.5); a half-cosine learning rate with no early stopping
+trains to the last step (the plateau rule had halved it 7 times by step 4,700 on 3,580 episodes); 24 of the
+32 samples of a step are IDS triplets; the validation loss of 100 held-out episodes, VLN and IDS
+(``--val-ids``), picks the best weights; 2 threads, the machine's cores (docs/training.md: runs x2t, x2s1)."""
 HALF_WIDTH = 0.05          # conclusive when the SR interval excludes 0, or is narrower than +-5 points
 
 # --quick: a tiny build (24 episodes in 6 scenes, 8 of them val_unseen), 2 seeds, 30 steps, 4 eval episodes
-QUICK = {"seeds": 2, "scarce_seeds": 2, "variant_seeds": 2, "reference_steps": 30, "steps": 30, "batch": 4,
+QUICK = {"seeds": 2, "scarce_seeds": 2, "variant_seeds": 2, "reference_steps": 30, "reference_episodes": 4,
+         "steps": 30, "batch": 4,
          "eval_every": 10, "scarce": 6, "eval_episodes": 4, "holdout": 2, "max_steps": 120}
 QUICK_INGEST = {"episodes": 24, "episodes_per_scene": 4, "val_every": 3, "shards": {"max_episodes": 4}}
 # the full ablation: 16 seeds for vln vs vln+ids at the scarce size, 12 at all data (the seeds' spread, not the
 # episodes', sets the width of the SR interval: +-6 points at 5 seeds and 300 steps; at 500 steps +-6.1 at 7 seeds
 # and +-5.25 at 12 seeds at the scarce size, where the arms' spread is largest), 5 for each variant, every
 # val_unseen episode of pipelines/nav.toml (120);
-# the reference model at most 8,500 steps (~0.18 s a step here: under the 30 minutes of the goal)
-FULL = {"seeds": 12, "scarce_seeds": 16, "variant_seeds": 5, "reference_steps": 8500, "steps": 500, "batch": 16,
-        "eval_every": 100, "scarce": 100, "eval_episodes": 120, "holdout": 20, "max_steps": 500}
+# the reference model 11,500 steps (~0.14 s a step at 2 threads here, trained alone: the 30 minutes of the goal
+# with the frame cache), scored on the first 800 val_unseen episodes of its build (pipelines/nav-xl.toml's 800)
+FULL = {"seeds": 12, "scarce_seeds": 16, "variant_seeds": 5, "reference_steps": 11500, "reference_episodes": 800,
+        "steps": 500, "batch": 16, "eval_every": 100, "scarce": 100, "eval_episodes": 120, "holdout": 20,
+        "max_steps": 500}
 
 
 @dataclass(frozen=True)
@@ -121,17 +127,20 @@ def done(out: Path, r: Run) -> bool:
     return (out / f"{r.name}.nav.json").exists() and (out / f"{r.name}.ids.json").exists()
 
 
-def train_and_score(name: str, a: argparse.Namespace, dataset: Path, train: list[str], nav: list[str]) -> str:
+def train_and_score(name: str, a: argparse.Namespace, dataset: Path, train: list[str], nav: list[str],
+                    episodes: int | None = None) -> str:
     """Train ``OUT/NAME.pt`` (``train``: the options after the checkpoint), score it with ``eval-nav`` (``nav``: its
-    options) and ``eval-ids``, and record the wall and CPU seconds of each part in ``OUT/NAME.time.json``; a line
-    for the log (``FAILED`` when a command failed: the other runs go on, main reports it and exits non-zero)."""
+    options; the first ``episodes`` val_unseen episodes, default ``--eval-episodes``) and ``eval-ids``, and record
+    the wall and CPU seconds of each part in ``OUT/NAME.time.json``; a line for the log (``FAILED`` when a
+    command failed: the other runs go on, main reports it and exits non-zero)."""
     ck, log = a.out / f"{name}.pt", a.out / f"{name}.log"
     t0 = time.monotonic()
     try:
         cpu = {"train": sh([*CLI, "train", str(dataset), "--out", str(ck), *train], log)}
         t1 = time.monotonic()
+        n = a.eval_episodes if episodes is None else episodes
         cpu["eval_nav"] = sh([*CLI, "eval-nav", str(ck), str(dataset), "--release-early-stop", "--max-episodes",
-                              str(a.eval_episodes), "--max-steps", str(a.max_steps), *nav, "--predictions",
+                              str(n), "--max-steps", str(a.max_steps), *nav, "--predictions",
                               str(a.out / f"{name}.nav.jsonl")], log)
         t2 = time.monotonic()
         # eval-ids last: its metrics file marks the run done
@@ -158,14 +167,13 @@ def reference_done(out: Path) -> bool:
 
 def do_reference(a: argparse.Namespace) -> str:
     """The reference model: ``navida-data train`` with its defaults (vln+ids) and :data:`REFERENCE_ARGS` on
-    every training episode of ``--reference-dataset``, at most ``--reference-steps`` steps; scored with the
-    baselines on the first ``--eval-episodes`` val_unseen episodes (``eval-nav --baselines``: the ablation's
-    episodes, the larger build starting with the ablation's) and on every val_unseen triplet (``eval-ids``)."""
+    every training episode of ``--reference-dataset``, ``--reference-steps`` steps; scored with the baselines
+    on the first ``--reference-episodes`` val_unseen episodes (``eval-nav --baselines``) and on every
+    val_unseen triplet (``eval-ids``)."""
     if reference_done(a.out):
         return "reference: done before"
-    return train_and_score("reference", a, a.reference_dataset,
-                           ["--steps", str(a.reference_steps), "--holdout", str(a.holdout), *REFERENCE_ARGS],
-                           ["--baselines"])
+    return train_and_score("reference", a, a.reference_dataset, ["--steps", str(a.reference_steps), *REFERENCE_ARGS],
+                           ["--baselines"], a.reference_episodes)
 
 
 def _schedule(args: Sequence[str]) -> str:
@@ -225,7 +233,8 @@ def reference_section(out: Path, reference_steps: int, dataset: Path | None = No
         loop_min=tr["train_seconds"] / 60, cmd_min=train_min,
         cpu_min=tm["cpu"]["train"] / 60, sps=tr["steps_per_s"], samples=tr["samples_per_s"],
         data=100 * share["data"], step=100 * share["step"], val=100 * share["val"], episodes=tr["training_episodes"],
-        curve=_rel(Path(tr["curve"])), eval_min=tm["eval_nav"] / 60, ids_s=tm["eval_ids"], table="\n".join(rows),
+        curve=_rel(Path(tr["curve"])), n_eval=int(nav["episodes"]), eval_min=tm["eval_nav"] / 60,
+        ids_s=tm["eval_ids"], table="\n".join(rows),
         goals="\n".join(goals), load=tm["load"])
 
 
@@ -473,8 +482,9 @@ REFERENCE = """
 {cmd_min:.1f} min for the whole command (start-up and the frame cache included; {cpu_min:.1f} CPU min), at
 {sps:.2f} steps/s and {samples:.1f} samples/s; the time went to batches {data:.0f}%, optimiser steps {step:.0f}%,
 validation {val:.0f}% (training does not wait on data). Learning curves: `{curve}`. Then `eval-nav
---baselines --release-early-stop` on the ablation's `val_unseen` episodes ({eval_min:.1f} min for the model and the
-four baselines) and `eval-ids` on every `val_unseen` triplet ({ids_s:.0f} s). Load average {load:.1f} at its end.
+--baselines --release-early-stop` on the first {n_eval} `val_unseen` episodes of its build ({eval_min:.1f} min for
+the model and the four baselines) and `eval-ids` on every `val_unseen` triplet ({ids_s:.0f} s). Load average
+{load:.1f} at its end.
 
 {table}
 
@@ -569,8 +579,8 @@ def parse(argv: Sequence[str]) -> argparse.Namespace:
     ap.add_argument("--dataset", type=Path)
     ap.add_argument("--pipeline", type=Path, default=ROOT / "pipelines" / "nav.toml")
     ap.add_argument("--reference-dataset", type=Path, help="the reference model's dataset (default "
-                    "nav-large-shards, built from --reference-pipeline if absent; with --quick the ablation's)")
-    ap.add_argument("--reference-pipeline", type=Path, default=ROOT / "pipelines" / "nav-large.toml")
+                    "nav-xxl-shards, built from --reference-pipeline if absent; with --quick the ablation's)")
+    ap.add_argument("--reference-pipeline", type=Path, default=ROOT / "pipelines" / "nav-xxl.toml")
     ap.add_argument("--out", type=Path)
     ap.add_argument("--doc", type=Path)
     ap.add_argument("--streams", type=int, default=2)
@@ -583,7 +593,7 @@ def parse(argv: Sequence[str]) -> argparse.Namespace:
             setattr(a, k, v)
     a.out = a.out or ROOT / "runs" / ("ablation-quick" if a.quick else "ablation")
     a.dataset = a.dataset or (a.out / "quick-shards" if a.quick else ROOT / "nav-shards")
-    a.reference_dataset = a.reference_dataset or (a.dataset if a.quick else ROOT / "nav-large-shards")
+    a.reference_dataset = a.reference_dataset or (a.dataset if a.quick else ROOT / "nav-xxl-shards")
     a.doc = a.doc or (a.out / "ablation.md" if a.quick else ROOT / "docs" / "ablation.md")
     a.argv = list(argv)
     return a
@@ -616,9 +626,13 @@ def main(argv: Sequence[str] | None = None) -> None:
         try:
             setup(a)
             record()
-            jobs: list[Run | None] = [None, *todo] if a.reference_steps else list(todo)   # None: the reference
+            if a.reference_steps:        # alone on the machine: its training time is one of the goals
+                line = do_reference(a)
+                print(line, flush=True)
+                failed += "FAILED" in line
+                record()
             with ThreadPoolExecutor(a.streams) as pool:
-                for line in pool.map(lambda r: do_reference(a) if r is None else do_run(r, a), jobs):
+                for line in pool.map(lambda r: do_run(r, a), todo):
                     print(line, flush=True)
                     failed += "FAILED" in line
                     record()

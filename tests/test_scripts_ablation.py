@@ -161,7 +161,7 @@ def test_doc_states_the_reference_model_against_the_goals(setting):
     a, todo = setting
     text = ab.write_doc(a, todo, commit="abc1234")
     assert "## The reference model against the goals" in text and "Not measured yet" in text
-    assert a.reference_dataset == ab.ROOT / "nav-large-shards"           # its own, larger build by default
+    assert a.reference_dataset == ab.ROOT / "nav-xxl-shards"             # its own, larger build by default
     assert ab.parse(["--quick", "--out", str(a.out)]).reference_dataset == a.out / "quick-shards"
     big = a.out.parent / "nav-large-shards"
     big.mkdir()
@@ -252,12 +252,39 @@ def test_runs_and_the_reference_call_train_eval_nav_and_eval_ids(tmp_path, monke
     assert ab.do_reference(a).startswith("reference: ")
     train, nav, ids = (c[3:] for c in calls)
     assert train[1] == str(tmp_path / "big") and train[-2:] == ["--targets", "canonical"]
-    assert "--steps" in train and train[train.index("--steps") + 1] == "8500"
-    assert "--baselines" in nav and nav[nav.index("--max-episodes") + 1] == "120" and nav[2] == str(tmp_path / "big")
+    assert "--steps" in train and train[train.index("--steps") + 1] == "11500"
+    assert "--baselines" in nav and nav[nav.index("--max-episodes") + 1] == "800" and nav[2] == str(tmp_path / "big")
     assert ids[2] == str(tmp_path / "big")
     for ext in ("nav.json", "ids.json", "pt.train.json"):
         (tmp_path / f"reference.{ext}").write_text("{}")
     assert ab.do_reference(a) == "reference: done before"
+
+
+def test_the_reference_trains_alone_before_the_runs(tmp_path, monkeypatch):
+    events: list[str] = []
+    monkeypatch.setattr(ab, "setup", lambda a: None)
+    monkeypatch.setattr(ab, "write_doc", lambda a, todo: "")
+    monkeypatch.setattr(ab, "do_reference", lambda a: events.append("reference") or "reference: 1 s")
+    monkeypatch.setattr(ab, "do_run", lambda r, a: events.append(r.name) or f"{r.name}: 1 s")
+    ab.main(["--out", str(tmp_path), "--dataset", str(tmp_path / "d"), "--seeds", "1", "--scarce-seeds", "1",
+             "--variant-seeds", "1"])
+    assert events[0] == "reference" and events.count("reference") == 1 and len(events) == 7
+    events.clear()
+    ab.main(["--out", str(tmp_path), "--dataset", str(tmp_path / "d"), "--seeds", "1", "--scarce-seeds", "1",
+             "--variant-seeds", "1", "--reference-steps", "0"])
+    assert "reference" not in events and len(events) == 6
+
+
+def test_the_reference_is_the_documented_run():
+    args = list(ab.REFERENCE_ARGS)
+    opt = {k: args[i + 1] for i, k in enumerate(args) if k.startswith("--") and i + 1 < len(args)
+           and not args[i + 1].startswith("--")}
+    assert opt == {"--targets": "canonical", "--schedule": "cosine", "--patience": "0", "--ids-ratio": "0.75",
+                   "--holdout": "100", "--eval-every": "250", "--threads": "2"}
+    assert {"--ids-pair", "--ids-corr", "--val-ids"} <= set(args)
+    a = ab.parse([])
+    assert (a.reference_steps, a.reference_episodes) == (11500, 800)
+    assert a.reference_pipeline == ab.ROOT / "pipelines" / "nav-xxl.toml"
 
 
 def test_setup_builds_what_is_missing_and_nothing_else(tmp_path, monkeypatch):
@@ -276,7 +303,7 @@ def test_setup_builds_what_is_missing_and_nothing_else(tmp_path, monkeypatch):
                   "--out", str(tmp_path)])
     ab.setup(a)
     assert [c[:2] for c in calls] == [["build", str(ab.ROOT / "pipelines" / "nav.toml")],
-                                      ["build", str(ab.ROOT / "pipelines" / "nav-large.toml")],
+                                      ["build", str(ab.ROOT / "pipelines" / "nav-xxl.toml")],
                                       ["build-ids", str(tmp_path / "nav")], ["build-ids", str(tmp_path / "nav")]]
     calls.clear()
     (tmp_path / "nav" / "manifest.json").write_text(json.dumps({"stages": {"ids_noised": {}, "ids_mcq": {}}}))

@@ -23,8 +23,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import multiprocessing
 import os
-from collections.abc import Iterable, Sequence
+from collections import deque
+from collections.abc import Iterable, Iterator, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -34,8 +37,7 @@ import numpy as np
 from navida_data.core.grammar import canonical, parse, render
 from navida_data.core.hpac import stable_seed
 from navida_data.errors import DatasetError, GrammarError
-from navida_data.reader import Decode, Reader, decode_image
-from navida_data.storage.schemas import image_bytes_array
+from navida_data.reader import Decode, Reader, decode_frame_rows
 from navida_data.storage.shards import read_shard, write_bytes_atomic
 from navida_data.train.config import ModelConfig, Targets
 from navida_data.train.model import Example, ids_example, vln_example
@@ -89,11 +91,26 @@ def _read_rows(reader: Reader, root: Path, tasks: Sequence[str], split: str) -> 
     return rows
 
 
+def _frame_jobs(root: Path, index: dict[FrameKey, int]) -> Iterator[tuple[int, list[int], np.ndarray]]:
+    """Per shard of the frames table, the rows that hold frames of ``index`` and each one's place in it."""
+    for shard in range(Reader(root).num_shards):
+        table = read_shard(root, "frames", shard, columns=["episode_id", "step"])
+        rows, places = [], []
+        for j, (e, s) in enumerate(zip(table.column("episode_id").to_pylist(), table.column("step").to_pylist())):
+            i = index.get((e, int(s)))
+            if i is not None:
+                rows.append(j)
+                places.append(i)
+        if rows:
+            yield shard, rows, np.asarray(places, np.int64)
+
+
 def frame_cache(root: Path, split: str, decode: Decode, cache_dir: Path | None,
-                needed: set[FrameKey]) -> tuple[np.ndarray, dict[FrameKey, int]]:
+                needed: set[FrameKey], workers: int = 1) -> tuple[np.ndarray, dict[FrameKey, int]]:
     """The decoded frames of ``needed`` as one (N, H, W, 3) array and each frame's row. Read from the cache
     when it holds this dataset's split at this size (memory-mapped), else decoded from the frames table
-    (each frame once) and written there atomically; ``cache_dir=None`` decodes without caching."""
+    (each frame once; by ``workers`` processes, a shard a job, the same array whatever their number) and
+    written there atomically; ``cache_dir=None`` decodes without caching."""
     size = decode.size or (0, 0)
     name = f"{manifest_hash(root)}-{split}-{size[0]}x{size[1]}-{decode.interpolation}"
     if cache_dir is not None:
@@ -106,21 +123,31 @@ def frame_cache(root: Path, split: str, decode: Decode, cache_dir: Path | None,
     order = sorted(needed)
     index = {k: i for i, k in enumerate(order)}
     images: np.ndarray | None = None
-    reader = Reader(root)
     found = 0
-    for shard in range(reader.num_shards):
-        table = read_shard(root, "frames", shard, columns=["episode_id", "step", "image"])
-        eps, steps = table.column("episode_id").to_pylist(), table.column("step").to_pylist()
-        blobs = image_bytes_array(table.column("image"))
-        for j, (e, s) in enumerate(zip(eps, steps)):
-            i = index.get((e, int(s)))
-            if i is None:
-                continue
-            img = decode_image(blobs[j].as_py(), decode, f"{root}: frame {s} of episode {e}")
-            if images is None:
-                images = np.zeros((len(order), *img.shape), np.uint8)
-            images[i] = img
-            found += 1
+
+    def place(decoded: np.ndarray, places: np.ndarray) -> None:
+        nonlocal images, found
+        if images is None:
+            images = np.zeros((len(order), *decoded.shape[1:]), np.uint8)
+        images[places] = decoded
+        found += len(places)
+
+    jobs = _frame_jobs(Path(root), index)
+    if workers <= 1:
+        for shard, rows, places in jobs:
+            place(decode_frame_rows(root, shard, rows, decode), places)
+    else:
+        # spawned, not forked: the parent has torch's thread pool (and maybe OpenCV's) running
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            pending: deque[tuple[Future[np.ndarray], np.ndarray]] = deque()
+            for shard, rows, places in jobs:
+                pending.append((pool.submit(decode_frame_rows, root, shard, rows, decode), places))
+                if len(pending) > 2 * workers:          # bounded: at most 2 results per worker waiting
+                    fut, at = pending.popleft()
+                    place(fut.result(), at)
+            while pending:
+                fut, at = pending.popleft()
+                place(fut.result(), at)
     if images is None or found != len(order):
         raise DatasetError(f"{root}: {len(order) - found} frames that samples of split {split!r} use are missing "
                            f"from the frames table")
@@ -162,7 +189,7 @@ class TrainingData:
 
     def __init__(self, root: Path, tasks: Iterable[str], decode: Decode, split: str = "train",
                  max_episodes: int | None = None, holdout: int = 0, holdout_only: bool = False,
-                 cache_dir: Path | None = None, targets: Targets | str = Targets.release) -> None:
+                 cache_dir: Path | None = None, targets: Targets | str = Targets.release, workers: int = 1) -> None:
         self.root = Path(root)
         self.tasks = tuple(tasks)
         reader = Reader(self.root)
@@ -184,7 +211,7 @@ class TrainingData:
         # the cache holds every frame the split's samples use, so runs on any subset of it share one cache
         needed = {(f["episode_id"], int(f["step"])) for task_rows in rows.values() for r in task_rows
                   for f in r["frames"]}
-        self.images, index = frame_cache(self.root, split, decode, cache_dir, needed)
+        self.images, index = frame_cache(self.root, split, decode, cache_dir, needed, workers)
         for task in built:
             rows.pop(task)
         self.items: dict[str, list[Item]] = {}

@@ -237,7 +237,7 @@ def train(root: Path, out: Path, cfg: TrainConfig, on_start: Callable[[int], Non
     cache = default_cache_dir() if cache_dir == "default" else (Path(cache_dir) if cache_dir else None)
     decode = model_decode(cfg.model, cfg.interpolation)
     data = TrainingData(root, cfg.tasks, decode, cfg.split, cfg.train_episodes, cfg.holdout, cache_dir=cache,
-                        targets=cfg.targets)
+                        targets=cfg.targets, workers=cfg.threads)
     held = data.holdout
     if ck is None:
         ck = _start(data, root, cfg)

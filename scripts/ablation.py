@@ -233,7 +233,7 @@ def reference_section(out: Path, reference_steps: int, dataset: Path | None = No
         loop_min=tr["train_seconds"] / 60, cmd_min=train_min,
         cpu_min=tm["cpu"]["train"] / 60, sps=tr["steps_per_s"], samples=tr["samples_per_s"],
         data=100 * share["data"], step=100 * share["step"], val=100 * share["val"], episodes=tr["training_episodes"],
-        curve=_rel(Path(tr["curve"])), n_eval=int(nav["episodes"]), eval_min=tm["eval_nav"] / 60,
+        curve=_curve(Path(tr["curve"]), out), n_eval=int(nav["episodes"]), eval_min=tm["eval_nav"] / 60,
         ids_s=tm["eval_ids"], table="\n".join(rows),
         goals="\n".join(goals), load=tm["load"])
 
@@ -400,6 +400,14 @@ def run_note(times: Sequence[dict[str, Any]], total_runs: int) -> str:
                  f" s, eval-ids {np.median([c['eval_ids'] for c in cpu]):.0f} s), so the {total_runs} runs take "
                  f"about {total / len(cpu) * total_runs / 2 / 60:.0f} min of wall time on 2 free cores")
     return note
+
+
+def _curve(p: Path, out: Path) -> str:
+    """Where the learning curves are, as the doc names them: under the repository, else in the ablation's
+    output folder (``OUT/...``: its absolute path is this machine's)."""
+    if p.is_relative_to(ROOT):
+        return str(p.relative_to(ROOT))
+    return f"OUT/{p.relative_to(out)}" if p.is_relative_to(out) else p.name
 
 
 def _rel(p: Path) -> str:

@@ -170,6 +170,7 @@ def test_doc_states_the_reference_model_against_the_goals(setting):
     _write_reference(a.out, 0.45, 20 * 60)
     text = ab.write_doc(a, todo, commit="abc1234")
     assert "Not measured yet" not in text and "it took\n4200 steps (stopped early)" in text
+    assert "Learning curves: `OUT/reference.pt.curve.png`" in text                   # not this machine's path
     digest = __import__("hashlib").sha256((big / "manifest.json").read_bytes()).hexdigest()[:16]
     assert f"of `nav-large-shards` (manifest hash `{digest}`; 4,000 episodes ingested)" in text
     rows = {line.split(" | ")[0]: line for line in text.splitlines() if line.startswith("| ")}

@@ -46,13 +46,15 @@ GOALS = (("success", "SR", 0.40, 100, 1), ("ndtw", "nDTW", 0.60, 100, 1), ("ids_
 GOAL_TRAIN_MIN = 30.0
 REFERENCE_ARGS: tuple[str, ...] = (
     "--targets", "canonical", "--ids-pair", "--ids-corr", "--schedule", "cosine", "--patience", "0",
-    "--ids-ratio", "0.75", "--val-ids", "--holdout", "100", "--eval-every", "250", "--threads", "2")
+    "--batch-size", "48", "--ids-ratio", "0.5", "--val-ids", "--holdout", "100", "--eval-every", "250",
+    "--threads", "2")
 """Options of the reference model's ``navida-data train`` beyond its defaults (the ablation's runs keep the
 defaults: the comparison is between objectives, at equal settings). Canonical targets, the pair CNN and the
 cost volume carry the IDS score (0.18 -> 0.29 -> 0.5); a half-cosine learning rate with no early stopping
-trains to the last step (the plateau rule had halved it 7 times by step 4,700 on 3,580 episodes); 24 of the
-32 samples of a step are IDS triplets; the validation loss of 100 held-out episodes, VLN and IDS
-(``--val-ids``), picks the best weights; 2 threads, the machine's cores (docs/training.md: runs x2t, x2s1)."""
+trains to the last step (the plateau rule had halved it 7 times by step 4,700 on 3,580 episodes); 24 VLN
+samples and 24 IDS triplets a step (an IDS triplet costs about three VLN samples: 24 + 8 took as long); the
+validation loss of 100 held-out episodes, VLN and IDS (``--val-ids``), picks the best weights; 2 threads, the
+machine's cores (docs/training.md: runs x2t, x2s1, x3t)."""
 HALF_WIDTH = 0.05          # conclusive when the SR interval excludes 0, or is narrower than +-5 points
 
 # --quick: a tiny build (24 episodes in 6 scenes, 8 of them val_unseen), 2 seeds, 30 steps, 4 eval episodes
@@ -64,9 +66,9 @@ QUICK_INGEST = {"episodes": 24, "episodes_per_scene": 4, "val_every": 3, "shards
 # episodes', sets the width of the SR interval: +-6 points at 5 seeds and 300 steps; at 500 steps +-6.1 at 7 seeds
 # and +-5.25 at 12 seeds at the scarce size, where the arms' spread is largest), 5 for each variant, every
 # val_unseen episode of pipelines/nav.toml (120);
-# the reference model 11,000 steps (~0.14 s a step at 2 threads here, trained alone: the 30 minutes of the goal
+# the reference model 10,000 steps (~0.14 s a step at 2 threads here, trained alone: the 30 minutes of the goal
 # with the frame cache), scored on the first 800 val_unseen episodes of its build (pipelines/nav-xl.toml's 800)
-FULL = {"seeds": 12, "scarce_seeds": 16, "variant_seeds": 5, "reference_steps": 11000, "reference_episodes": 800,
+FULL = {"seeds": 12, "scarce_seeds": 16, "variant_seeds": 5, "reference_steps": 10000, "reference_episodes": 800,
         "steps": 500, "batch": 16, "eval_every": 100, "scarce": 100, "eval_episodes": 120, "holdout": 20,
         "max_steps": 500}
 
@@ -183,12 +185,14 @@ def _schedule(args: Sequence[str]) -> str:
     return "learning-rate halving on plateaus, early stopping"
 
 
-def _per_step(args: Sequence[str], batch: int = 32) -> str:
-    """The VLN samples and IDS triplets of a ``vln+ids`` step of ``navida-data train ARGS`` (its default batch of
-    32 and ``--ids-ratio``), split as the trainer splits it (:meth:`TrainConfig.counts`)."""
+def _per_step(args: Sequence[str]) -> str:
+    """The VLN samples and IDS triplets of a ``vln+ids`` step of ``navida-data train ARGS`` (its ``--batch-size``
+    and ``--ids-ratio``, else the defaults), split as the trainer splits it (:meth:`TrainConfig.counts`)."""
     from navida_data.train.config import TrainConfig  # no torch: the CLI's own config
 
-    ratio = float(args[list(args).index("--ids-ratio") + 1]) if "--ids-ratio" in args else TrainConfig.ids_ratio
+    args = list(args)
+    ratio = float(args[args.index("--ids-ratio") + 1]) if "--ids-ratio" in args else TrainConfig.ids_ratio
+    batch = int(args[args.index("--batch-size") + 1]) if "--batch-size" in args else TrainConfig.batch_size
     counts = TrainConfig(batch_size=batch, ids_ratio=ratio).counts()
     return f"{counts['vln']} VLN samples + {counts['ids']} IDS triplets"
 

@@ -52,7 +52,7 @@ REFERENCE_ARGS: tuple[str, ...] = (
 defaults: the comparison is between objectives, at equal settings). Canonical targets, the pair CNN and the
 cost volume carry the IDS score (0.18 -> 0.29 -> 0.5); a half-cosine learning rate with no early stopping
 trains to the last step (the plateau rule had halved it 7 times by step 4,700 on 3,580 episodes); 24 VLN
-samples and 24 IDS triplets a step (an IDS triplet costs about three VLN samples: 24 + 8 took as long); the
+samples and 24 IDS triplets a step (5.6 steps a second at batch 48, against 7.3 at 24 + 8); the
 validation loss of 100 held-out episodes, VLN and IDS (``--val-ids``), picks the best weights; 2 threads, the
 machine's cores (docs/training.md: runs x2t, x2s1, x3t)."""
 HALF_WIDTH = 0.05          # conclusive when the SR interval excludes 0, or is narrower than +-5 points
@@ -66,9 +66,9 @@ QUICK_INGEST = {"episodes": 24, "episodes_per_scene": 4, "val_every": 3, "shards
 # episodes', sets the width of the SR interval: +-6 points at 5 seeds and 300 steps; at 500 steps +-6.1 at 7 seeds
 # and +-5.25 at 12 seeds at the scarce size, where the arms' spread is largest), 5 for each variant, every
 # val_unseen episode of pipelines/nav.toml (120);
-# the reference model 10,000 steps (~0.14 s a step at 2 threads here, trained alone: the 30 minutes of the goal
+# the reference model 8,500 steps (~0.18 s a step at 2 threads here, trained alone: the 30 minutes of the goal
 # with the frame cache), scored on the first 800 val_unseen episodes of its build (pipelines/nav-xl.toml's 800)
-FULL = {"seeds": 12, "scarce_seeds": 16, "variant_seeds": 5, "reference_steps": 10000, "reference_episodes": 800,
+FULL = {"seeds": 12, "scarce_seeds": 16, "variant_seeds": 5, "reference_steps": 8500, "reference_episodes": 800,
         "steps": 500, "batch": 16, "eval_every": 100, "scarce": 100, "eval_episodes": 120, "holdout": 20,
         "max_steps": 500}
 

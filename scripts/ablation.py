@@ -470,7 +470,9 @@ def write_doc(a: argparse.Namespace, todo: Sequence[Run], commit: str | None = N
         vseeds_1=a.variant_seeds - 1, sseeds_1=a.scarce_seeds - 1,
         max_steps=a.max_steps, table=table, diffs=diffs,
         reference=reference_section(a.out, a.reference_steps, a.reference_dataset) if a.reference_steps else "",
-        cmd=" ".join(["python scripts/ablation.py", *getattr(a, "argv", sys.argv[1:])]))
+        # the command that makes the doc; --doc-only only rewrote it from the same metrics
+        cmd=" ".join(["python scripts/ablation.py",
+                      *(x for x in getattr(a, "argv", sys.argv[1:]) if x != "--doc-only")]))
     a.doc.parent.mkdir(parents=True, exist_ok=True)
     tmp = a.doc.with_name(a.doc.name + ".tmp")
     tmp.write_text(text)
@@ -491,7 +493,8 @@ REFERENCE = """
 `{command}` (`vln+ids`, {per_step} a step, {schedule}) on every training episode
 ({episodes}) of {dataset}, at most {max_steps} steps: it took
 {steps} steps{early} ({best}{halvings}), {loop_min:.1f} min in the training loop and
-{cmd_min:.1f} min for the whole command (start-up and the frame cache included; {cpu_min:.1f} CPU min), at
+{cmd_min:.1f} min for the whole command (start-up included, and the decoding of the frames into the cache when
+this command found none: the first `train` on a dataset makes it; {cpu_min:.1f} CPU min), at
 {sps:.2f} steps/s and {samples:.1f} samples/s; the time went to batches {data:.0f}%, optimiser steps {step:.0f}%,
 validation {val:.0f}% (training does not wait on data). Learning curves: `{curve}`. Then `eval-nav
 --baselines --release-early-stop` on the first {n_eval} `val_unseen` episodes of its build ({eval_min:.1f} min for

@@ -75,3 +75,27 @@ def test_malformed_text_is_read_leniently(synth_val_dataset):
     assert first["executed"] == [L, F, F, F]             # no number: one unit; only 2 sub-actions run
     assert all(p["random_draws"] == 1 and len(p["executed"]) == 1 for p in run.predictions[1:])
     assert run.metrics.steps == 6 and not run.metrics.stopped
+
+
+def test_baselines_run_without_rendering(synth_val_dataset, monkeypatch):
+    """The baselines never look at the views, so none is rendered; a policy that looks gets them, and the
+    metrics are the same either way."""
+    from navida_data.train import env as env_mod
+    from navida_data.train.agent import BASELINES, evaluate_nav
+
+    rendered = []
+    real = env_mod.NavEnv.observe
+
+    def counting(self):
+        view = real(self)
+        rendered.append(len(view))
+        return view
+    monkeypatch.setattr(env_mod.NavEnv, "observe", counting)
+    for name, make in BASELINES.items():
+        rendered.clear()
+        blind, _ = evaluate_nav(synth_val_dataset, make(), max_episodes=2, max_steps=30)
+        assert rendered and not any(rendered), name
+        looking = make()
+        looking.sees = True
+        seen, _ = evaluate_nav(synth_val_dataset, looking, max_episodes=2, max_steps=30)
+        assert all(rendered[-3:]) and seen == blind, name

@@ -5,6 +5,7 @@ from __future__ import annotations
 import random
 
 import pytest
+import torch
 
 from navida_data.core.actions import Action, Units
 from navida_data.core.grammar import SubAction
@@ -56,3 +57,38 @@ def test_ids_scoring(synth_val_dataset, checkpoint):
     assert all(r.sample_id.startswith(("synth-s0-000004", "synth-s0-000005")) for r in results)
     assert 0.0 <= summary["ids_score"] <= 1.0 and 0.0 <= summary["unparseable"] <= 1.0
 
+
+
+def test_cached_policy_says_what_the_whole_batch_says(synth_val_dataset, checkpoint):
+    """ModelPolicy encodes each view and the instruction once per episode; at every call its text equals
+    decoding the call's whole example afresh (generate_texts)."""
+    from navida_data.core.history import history_steps
+    from navida_data.train.evaluate import generate_texts
+    from navida_data.train.model import vln_example
+
+    calls: list[tuple[str, str]] = []
+
+    class Checked(ModelPolicy):
+        def act(self, step: int) -> str:
+            text = super().act(step)
+            t = len(self.views) - 1
+            steps = [*history_steps(t), t]
+            ex = vln_example([self.views[i] for i in steps[:-1]], self.views[t], self.episode.instruction, None, steps)
+            calls.append((text, generate_texts(self.ck, [ex])[0]))
+            return text
+
+    evaluate_nav(synth_val_dataset, Checked(checkpoint), max_episodes=2, max_steps=40)
+    assert len(calls) >= 4 and all(a == b for a, b in calls)
+
+
+def test_evaluation_checkpoint_needs_no_optimiser(tmp_path, checkpoint):
+    from navida_data.train.trainer import load_checkpoint
+
+    path = tmp_path / "ck.pt"
+    checkpoint.save(path)
+    ck = load_checkpoint(path, best=True, optimizer=False)
+    assert ck.optimizer is None
+    full = load_checkpoint(path, best=True)
+    assert all(torch.equal(a, b) for a, b in zip(ck.model.state_dict().values(), full.model.state_dict().values()))
+    with pytest.raises(ValueError, match="optimiser"):
+        ck.save(tmp_path / "again.pt")

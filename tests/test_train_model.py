@@ -238,3 +238,55 @@ def test_corr_options_widen_the_volume_and_add_the_pooled_pixels():
     assert grad is not None and grad[:, -6:].abs().sum() > 0                    # the pixels reach the loss
     with pytest.raises(Exception, match="corr-dx"):
         ModelConfig(corr_dx=16)
+
+
+def test_attention_text_encoder_does_not_depend_on_padding():
+    """``text_encoder = attention``: an instruction's states are the same alone and padded in a batch with a
+    longer one (the bidirectional GRU's backward direction reads the padding first); it trains like the GRU."""
+    from navida_data.errors import ConfigError
+
+    torch.manual_seed(0)
+    model = NavModel(ModelConfig(dim=32, word_dim=16, text_encoder="attention"), 20, 10).eval()
+    gru = NavModel(ModelConfig(dim=32, word_dim=16), 20, 10).eval()
+    words = torch.tensor([[5, 6, 7, 0, 0, 0], [8, 9, 10, 11, 12, 13]])
+    with torch.no_grad():
+        alone, padded = model.encode_words(words[:1, :3])[0], model.encode_words(words)[0, :3]
+        assert torch.allclose(alone, padded, atol=1e-5)
+        assert not torch.allclose(gru.encode_words(words[:1, :3])[0], gru.encode_words(words)[0, :3], atol=1e-3)
+    batch, attn, _ = _small_model(text_encoder="attention")
+    opt = torch.optim.Adam(attn.parameters(), lr=3e-3)
+    first = attn.loss(batch).item()
+    for _ in range(30):
+        loss = attn.loss(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert loss.item() < 0.5 * first
+    with pytest.raises(ConfigError, match="text-encoder"):
+        ModelConfig(text_encoder="lstm")
+    with pytest.raises(ConfigError, match="multiple of 4"):
+        ModelConfig(dim=34, text_encoder="attention")
+
+
+@pytest.mark.parametrize("text_encoder", ["gru", "attention"])
+def test_context_from_precomputed_features_and_words(text_encoder):
+    """What a closed-loop policy passes (each view's CNN feature on its own, the instruction encoded once)
+    gives the context of the batch computed whole; IDS samples refuse it."""
+    batch, model, _ = _small_model(text_encoder=text_encoder)
+    model.eval()
+    vln = {k: v[:2] for k, v in batch.items()}
+    with torch.no_grad():
+        want = model.context(vln)
+        feats = torch.zeros(2, vln["images"].shape[1], 32)
+        for i in range(2):
+            for j in range(int(vln["num_views"][i])):
+                feats[i, j] = model.image(vln["images"][i, j:j + 1])[0]
+        rows = [model.encode_words(vln["words"][i:i + 1, :int(vln["num_words"][i])]) for i in range(2)]
+        got = [model.context({k: v[i:i + 1, :int(vln["num_words"][i])] if k == "words" else v[i:i + 1]
+                              for k, v in vln.items()}, feats[i:i + 1], rows[i]) for i in range(2)]
+    if text_encoder == "attention":      # the GRU's states depend on the padding: only the unpadded row equals
+        assert torch.allclose(torch.cat(got), want, atol=1e-5)
+    longest = int(vln["num_words"].argmax())
+    assert torch.allclose(got[longest][0], want[longest], atol=1e-5)
+    with pytest.raises(ValueError, match="VLN samples only"):
+        model.context(batch, torch.zeros(3, batch["images"].shape[1], 32))

@@ -68,6 +68,9 @@ def train(
                                          "side (ModelConfig.corr_dx; 8 is about 45 degrees).")] = 8,
     corr_raw: Annotated[bool, typer.Option("--corr-raw/--no-corr-raw", help="--ids-corr: its encoder also sees "
                                            "both views' pooled pixels (ModelConfig.corr_raw).")] = False,
+    text_encoder: Annotated[str, typer.Option("--text-encoder", help="The instruction encoder: gru (bidirectional) "
+                                              "or attention (transformer layers; ModelConfig.text_encoder).")]
+    = "gru",
     history_grad: Annotated[bool, typer.Option("--history-grad/--no-history-grad", help="The CNN's gradient flows "
                                                "through the history views too (ModelConfig.history_grad; "
                                                "about twice the cost of a step).")] = False,
@@ -94,7 +97,8 @@ def train(
                       checkpoint_every=checkpoint_every, train_episodes=train_episodes, schedule=schedule,
                       lr_patience=lr_patience, targets=targets, threads=threads, val_ids=val_ids,
                       model=ModelConfig(dim=dim, ids_pair=ids_pair, ids_corr=ids_corr, corr_dx=corr_dx,
-                                        corr_raw=corr_raw, history_grad=history_grad))
+                                        corr_raw=corr_raw, history_grad=history_grad,
+                                        text_encoder=text_encoder))
     with _progress(f"train {objective.value}", loss=True) as bar:
         task = bar.add_task("train", total=steps, loss="-")
         ck = run_train(dataset, out, cfg,
@@ -195,7 +199,7 @@ def eval_nav(
     from navida_data.train.evaluate import ModelPolicy
     from navida_data.train.trainer import load_checkpoint
 
-    ck = load_checkpoint(ckpt, best=True)
+    ck = load_checkpoint(ckpt, best=True, optimizer=False)
     total = count_episodes(dataset, split)
     if max_episodes is not None:
         total = min(total, max_episodes)
@@ -255,7 +259,7 @@ def eval_ids(
     from navida_data.train.evaluate import evaluate_ids
     from navida_data.train.trainer import load_checkpoint
 
-    ck = load_checkpoint(ckpt, best=True)
+    ck = load_checkpoint(ckpt, best=True, optimizer=False)
     with _progress(f"eval-ids {split}") as bar:
         total = sum(1 for r in Reader(dataset).iter_samples("ids", images=False, columns=["split"])
                     if r["split"] == split)

@@ -40,6 +40,9 @@ from navida_data.train.metrics import EpisodeMetrics, summarise
 
 
 class Policy(Protocol):
+    """``sees`` (optional, True if absent): whether the policy looks at the views; the environment renders
+    none for one that does not."""
+
     def reset(self, episode: NavEpisode) -> None: ...
     def observe(self, view: bytes) -> None: ...
     def act(self, step: int) -> str: ...
@@ -63,6 +66,8 @@ def greedy_subactions(actions: Sequence[int], n: int = RELEASE_EXECUTED_SUBACTIO
 class OraclePolicy:
     """Follows the episode's ground-truth actions from the current step."""
 
+    sees = False
+
     def reset(self, episode: NavEpisode) -> None:
         self.episode = episode
 
@@ -77,6 +82,8 @@ class OraclePolicy:
 class StopPolicy:
     """Says ``stop`` at once."""
 
+    sees = False
+
     def reset(self, episode: NavEpisode) -> None:
         pass
 
@@ -89,6 +96,8 @@ class StopPolicy:
 
 class ConstantPolicy:
     """Says the same text at every call (by default the most common first sub-action, a long step)."""
+
+    sees = False
 
     def __init__(self, text: str = "forward 75 cm") -> None:
         self.text = text
@@ -106,6 +115,8 @@ class ConstantPolicy:
 class RandomPolicy:
     """A random chunk at every call: ``RELEASE_EXECUTED_SUBACTIONS`` sub-actions, each uniform over the
     grammar's ten (forward / turn left / turn right x 1-3 units, and stop); seeded per episode."""
+
+    sees = False
 
     def __init__(self, seed: int = RELEASE_EVAL_SEED) -> None:
         self.seed = seed
@@ -149,7 +160,7 @@ def run_episode(episode: NavEpisode, policy: Policy, rng: random.Random, max_ste
     ``early_stop`` adds the release evaluator's two rules (``EARLY_STOP_ROTATION``, ``EARLY_STOP_STEPS``):
     the agent's action is replaced by STOP once the distance to the goal has stayed the same for more
     than 25 steps (spinning in place, walking into a wall) or after 400 steps."""
-    env = NavEnv(episode, max_steps)
+    env = NavEnv(episode, max_steps, render=getattr(policy, "sees", True))
     policy.reset(episode)
     policy.observe(env.reset())
     pending: list[int] = []

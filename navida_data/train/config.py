@@ -9,6 +9,9 @@ from typing import Any
 
 from navida_data.errors import ConfigError
 
+TEXT_ENCODERS = ("gru", "attention")
+TEXT_LAYERS = 2
+
 
 @dataclass(frozen=True)
 class ModelConfig:
@@ -22,7 +25,10 @@ class ModelConfig:
     (:class:`navida_data.train.model.CorrEncoder`), its feature added to the fused context; corr_dx: the cost
     volume's column offsets either side (8: about 45 degrees of turn at 64 px); corr_raw: the volume's encoder
     also sees both views' pixels average-pooled to its map size (the distance shading that the CNN's group
-    normalisation removes)."""
+    normalisation removes); text_encoder: the instruction encoder, ``gru`` (a bidirectional GRU over the
+    padded words) or ``attention`` (:data:`TEXT_LAYERS` pre-norm transformer layers over the words, with
+    learned positions and a padding mask: no recurrence, so a cheaper step, and an instruction's encoding
+    does not depend on the padding of the batch it is in, as the GRU's backward direction does)."""
 
     image_w: int = 64
     image_h: int = 48
@@ -35,8 +41,11 @@ class ModelConfig:
     ids_corr: bool = False
     corr_dx: int = 8
     corr_raw: bool = False
+    text_encoder: str = "gru"
 
     def __post_init__(self) -> None:
+        if self.text_encoder not in TEXT_ENCODERS:
+            raise ConfigError(f"--text-encoder must be one of {', '.join(TEXT_ENCODERS)}, got {self.text_encoder!r}")
         if self.image_w < 16 or self.image_h < 16 or self.image_w % 16 or self.image_h % 16:
             raise ConfigError(f"image size must be multiples of 16 (>= 16), got {self.image_w}x{self.image_h}")
         if min(self.dim, self.word_dim, self.max_views, self.max_target_tokens) < 1:
@@ -47,6 +56,8 @@ class ModelConfig:
         if self.dim % 2:
             raise ConfigError(f"--dim must be even (the instruction encoder is a bidirectional GRU of dim / 2 a "
                               f"direction), got {self.dim}")
+        if self.text_encoder == "attention" and self.dim % 4:
+            raise ConfigError(f"--dim must be a multiple of 4 with --text-encoder attention (4 heads), got {self.dim}")
 
 
 class Objective(StrEnum):

@@ -118,9 +118,12 @@ def _goal_field(scene_id: str, gx: float, gz: float, yaw: float, forward_m: floa
 class NavEnv:
     """One episode at a time: ``reset`` then ``step`` until ``done``."""
 
-    def __init__(self, episode: NavEpisode, max_steps: int = MAX_STEPS) -> None:
+    def __init__(self, episode: NavEpisode, max_steps: int = MAX_STEPS, render: bool = True) -> None:
+        """``render=False``: views are not rendered (``observe`` returns empty bytes), for a policy that
+        never looks (the baselines): the episode's motion, collisions and metrics are the same."""
         self.episode = episode
         self.max_steps = max_steps
+        self.render = render
         self.plan, _walkable, self.renderer = load_scene(episode.scene_id)
         gx, _, gz = episode.goal
         u = episode.units
@@ -147,7 +150,9 @@ class NavEnv:
 
     def observe(self) -> bytes:
         """The current view, rendered and encoded exactly as ingest stores frames (JPEG bytes); a pose seen
-        before in this episode (a collision, turning back) reuses its view."""
+        before in this episode (a collision, turning back) reuses its view; empty with ``render=False``."""
+        if not self.render:
+            return b""
         key = (self.pose.x, self.pose.z, self.pose.yaw)
         view = self._views.get(key)
         if view is None:

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from navida_data.core.actions import Pose, Units
 from navida_data.core.grammar import RELEASE_EVAL_SEED, SubAction, parse, read_model_output
@@ -42,15 +43,33 @@ class ModelPolicy:
     def reset(self, episode: NavEpisode) -> None:
         self.episode = episode
         self.views: list[np.ndarray] = []
+        self.feats: dict[int, torch.Tensor] = {}
+        self.h_words: torch.Tensor | None = None
 
     def observe(self, view: bytes) -> None:
         self.views.append(decode_image(view, self.decode, f"episode {self.episode.key}: a rendered view"))
+
+    @torch.no_grad()
+    def _feature(self, i: int) -> torch.Tensor:
+        """View ``i``'s CNN feature, encoded once per episode (the view may be history at many calls)."""
+        if i not in self.feats:
+            image = torch.from_numpy(self.views[i]).permute(2, 0, 1).unsqueeze(0).contiguous()
+            self.feats[i] = self.ck.model.image(image)[0]
+        return self.feats[i]
 
     def act(self, step: int) -> str:
         t = len(self.views) - 1
         steps = [*history_steps(t), t]
         hist = [self.views[i] for i in steps[:-1]]
-        return generate_texts(self.ck, [vln_example(hist, self.views[t], self.episode.instruction, None, steps)])[0]
+        ex = vln_example(hist, self.views[t], self.episode.instruction, None, steps)
+        ck = self.ck
+        batch = collate([ex], ck.words, ck.actions, ck.config.model)
+        if self.h_words is None:          # the instruction, encoded once per episode (no padding: one sample)
+            with torch.no_grad():
+                self.h_words = ck.model.encode_words(batch["words"])
+        feats = torch.stack([self._feature(i) for i in steps]).unsqueeze(0)
+        ids = ck.model.generate(batch, ck.actions.index[BOS], ck.actions.index[EOS], feats, self.h_words)
+        return text_of_tokens(ck.actions.tokens[i] for i in ids[0])
 
 
 def generate_texts(ck: Checkpoint, examples: Sequence[Example]) -> list[str]:

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from navida_data.train.config import ModelConfig
+from navida_data.train.config import TEXT_LAYERS, ModelConfig
 
 PAD, UNK, BOS, EOS = "<pad>", "<unk>", "<bos>", "<eos>"
 IDS_TEXT = "<ids>"
@@ -42,6 +42,9 @@ TASKS = ("vln", "ids")
 VIEW_HISTORY, VIEW_CURRENT, VIEW_GOAL = 0, 1, 2
 MAX_STEP = 128
 """Views carry an embedding of their episode step (steps from MAX_STEP on share the last one)."""
+MAX_WORDS = 256
+"""``text_encoder = attention``: words carry an embedding of their position (from MAX_WORDS on, the last one)."""
+TEXT_HEADS = 4
 _WORD = re.compile(r"[a-z]+|\d+|[^\sa-z\d]")
 _ACTION_TOKEN = re.compile(r"[a-z]+|\d+|,")
 
@@ -210,7 +213,14 @@ class NavModel(nn.Module):
         self.view_step = nn.Embedding(MAX_STEP, d)
         self.views = nn.GRU(d, d, batch_first=True)
         self.words = nn.Embedding(n_words, e, padding_idx=0)
-        self.text = nn.GRU(e, d // 2, batch_first=True, bidirectional=True)
+        self.text: nn.Module
+        if cfg.text_encoder == "gru":
+            self.text = nn.GRU(e, d // 2, batch_first=True, bidirectional=True)
+        else:
+            self.word_pos = nn.Embedding(MAX_WORDS, e)
+            self.text_in = nn.Linear(e, d)
+            layer = nn.TransformerEncoderLayer(d, TEXT_HEADS, 2 * d, dropout=0.0, batch_first=True, norm_first=True)
+            self.text = nn.TransformerEncoder(layer, TEXT_LAYERS, enable_nested_tensor=False)
         self.query = nn.Linear(2 * d, d)
         self.task = nn.Embedding(len(TASKS), d)
         self.pair = ImageEncoder(cfg, channels=6) if cfg.ids_pair else None
@@ -221,13 +231,51 @@ class NavModel(nn.Module):
         self.out = nn.Linear(d, n_actions)
         self.register_buffer("first_token_weight", torch.ones(n_actions))
 
-    def context(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+    def context(self, batch: dict[str, torch.Tensor], feats: torch.Tensor | None = None,
+                h_words: torch.Tensor | None = None) -> torch.Tensor:
         """The fused context: the views read in order by a GRU (history, current; or current, goal),
         the instruction's words (bidirectional GRU) attended to by a query from the views and the
-        task, and the task embedding."""
+        task, and the task embedding.
+
+        ``feats`` (B, V, dim): the CNN's feature of every view, computed before (:meth:`image`, one view at a
+        time: a closed-loop policy encodes each view once, not at every call); ``h_words`` (B, T, dim): the
+        instruction encoder's states (:meth:`encode_words`, once per episode). Both only for VLN samples."""
         images = batch["images"]                      # (B, V, 3, H, W) uint8, padded
         b, v = images.shape[:2]
         pos = torch.arange(v).unsqueeze(0).expand(b, -1)
+        live = mid = None
+        if feats is None:
+            feats, live, mid = self._view_features(batch, pos)
+        elif bool((batch["task"] == TASKS.index("ids")).any()):
+            raise ValueError("precomputed view features are for VLN samples only")
+        feats = feats + self.view_type(batch["view_types"]) + self.view_pos(pos) + self.view_step(batch["view_steps"])
+        h_views = _last(self.views(feats)[0], batch["num_views"])
+        task = self.task(batch["task"])
+        words, n_words = batch["words"], batch["num_words"]
+        if h_words is None:
+            # each distinct padded word row once (a batch's IDS triplets share their one-word text): (B, T, d)
+            rows, inverse = torch.unique(words, dim=0, return_inverse=True)
+            h_words = self.encode_words(rows)[inverse]
+        q = self.query(torch.cat([h_views, task], dim=1))
+        scores = torch.einsum("btd,bd->bt", h_words, q) / h_words.shape[2] ** 0.5
+        mask = torch.arange(words.shape[1]).unsqueeze(0) >= n_words.unsqueeze(1)
+        attn = torch.softmax(scores.masked_fill(mask, -torch.inf), dim=1)
+        h_attn = torch.einsum("bt,btd->bd", attn, h_words)
+        h_mean = (h_words * (~mask).unsqueeze(2)).sum(1) / n_words.clamp(min=1).unsqueeze(1)
+        parts = [h_views, h_attn, h_mean, task]
+        if self.pair is not None:
+            parts.append(self._pair(batch))
+        if self.corr is not None:
+            parts.append(self._corr(batch, live.view(b, v), mid) if live is not None and mid is not None
+                         else torch.zeros(b, self.cfg.dim))
+        return self.fuse(torch.cat(parts, dim=1))
+
+    def _view_features(self, batch: dict[str, torch.Tensor], pos: torch.Tensor,
+                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(B, V, dim) CNN features of the real views (zero for padding), the mask of the live (non-history)
+        views flattened, and their stride-4 maps."""
+        images = batch["images"]
+        b, v = images.shape[:2]
         real = pos < batch["num_views"].unsqueeze(1)  # padded views are never encoded
         hist = real & (batch["view_types"] == VIEW_HISTORY)
         feats = torch.zeros(b, v, self.cfg.dim)
@@ -239,25 +287,15 @@ class NavModel(nn.Module):
             with torch.set_grad_enabled(torch.is_grad_enabled() and self.cfg.history_grad):
                 past = self.image(flat[hist.flatten()])
             feats = feats.masked_scatter(hist.unsqueeze(2), past)
-        feats = feats + self.view_type(batch["view_types"]) + self.view_pos(pos) + self.view_step(batch["view_steps"])
-        h_views = _last(self.views(feats)[0], batch["num_views"])
-        task = self.task(batch["task"])
-        words, n_words = batch["words"], batch["num_words"]
-        # each distinct padded word row once (a batch's IDS triplets share their one-word text): (B, T, d)
-        rows, inverse = torch.unique(words, dim=0, return_inverse=True)
-        h_words = self.text(self.words(rows))[0][inverse]
-        q = self.query(torch.cat([h_views, task], dim=1))
-        scores = torch.einsum("btd,bd->bt", h_words, q) / h_words.shape[2] ** 0.5
-        mask = torch.arange(words.shape[1]).unsqueeze(0) >= n_words.unsqueeze(1)
-        attn = torch.softmax(scores.masked_fill(mask, -torch.inf), dim=1)
-        h_attn = torch.einsum("bt,btd->bd", attn, h_words)
-        h_mean = (h_words * (~mask).unsqueeze(2)).sum(1) / n_words.clamp(min=1).unsqueeze(1)
-        parts = [h_views, h_attn, h_mean, task]
-        if self.pair is not None:
-            parts.append(self._pair(batch))
-        if self.corr is not None:
-            parts.append(self._corr(batch, live.view(b, v), mid))
-        return self.fuse(torch.cat(parts, dim=1))
+        return feats, live, mid
+
+    def encode_words(self, words: torch.Tensor) -> torch.Tensor:
+        """(B, T) padded word ids -> (B, T, dim): the instruction encoder's state at every word."""
+        if isinstance(self.text, nn.GRU):
+            return self.text(self.words(words))[0]
+        pos = torch.arange(words.shape[1]).clamp(max=MAX_WORDS - 1)
+        x = self.text_in(self.words(words) + self.word_pos(pos))
+        return self.text(x, src_key_padding_mask=words == 0)
 
     def _corr(self, batch: dict[str, torch.Tensor], live: torch.Tensor, mid: torch.Tensor) -> torch.Tensor:
         """(B, dim): :class:`CorrEncoder`'s feature of each IDS sample's current and goal maps (``mid``: the maps
@@ -311,9 +349,10 @@ class NavModel(nn.Module):
         return num.sum() / den.sum().clamp(min=1e-9)
 
     @torch.no_grad()
-    def generate(self, batch: dict[str, torch.Tensor], bos: int, eos: int) -> list[list[int]]:
-        """Greedy decoding: token ids per sample, without ``<eos>``."""
-        ctx = self.context(batch)
+    def generate(self, batch: dict[str, torch.Tensor], bos: int, eos: int, feats: torch.Tensor | None = None,
+                 h_words: torch.Tensor | None = None) -> list[list[int]]:
+        """Greedy decoding: token ids per sample, without ``<eos>`` (``feats``, ``h_words``: see :meth:`context`)."""
+        ctx = self.context(batch, feats, h_words)
         b = ctx.shape[0]
         h = ctx.unsqueeze(0).contiguous()
         tok = torch.full((b, 1), bos, dtype=torch.long)

@@ -76,7 +76,7 @@ class Checkpoint:
     words: Vocab
     actions: Vocab
     model: NavModel
-    optimizer: torch.optim.Optimizer
+    optimizer: torch.optim.Optimizer | None
     step: int
     losses: list[float]
     episodes: tuple[str, ...]
@@ -90,6 +90,8 @@ class Checkpoint:
     timing: dict[str, float] = field(default_factory=lambda: {"data": 0.0, "step": 0.0, "val": 0.0})
 
     def save(self, path: Path) -> None:
+        if self.optimizer is None:
+            raise ValueError(f"{path}: a checkpoint loaded without its optimiser state cannot be saved")
         buf = io.BytesIO()
         torch.save({
             "format": CHECKPOINT_FORMAT, "package_version": __version__, "config": self.config.to_dict(),
@@ -115,9 +117,10 @@ def _new(cfg: TrainConfig, words: Vocab, actions: Vocab) -> tuple[NavModel, torc
     return model, torch.optim.Adam(model.parameters(), lr=cfg.lr)
 
 
-def load_checkpoint(path: Path, best: bool = False) -> Checkpoint:
+def load_checkpoint(path: Path, best: bool = False, optimizer: bool = True) -> Checkpoint:
     """Read a checkpoint written by :func:`train` (with its best weights in the model if ``best``); a
-    clear error for anything else."""
+    clear error for anything else. ``optimizer=False``: without Adam's state (for evaluation: making the
+    optimiser imports torch's compiler stack, seconds of start-up); such a checkpoint cannot be saved."""
     try:
         d = torch.load(path, map_location="cpu", weights_only=True)
     except FileNotFoundError:
@@ -130,9 +133,14 @@ def load_checkpoint(path: Path, best: bool = False) -> Checkpoint:
         raise DatasetError(f"{path}: not a navida-data checkpoint (format {found!r}, expected {CHECKPOINT_FORMAT})")
     cfg = TrainConfig.from_dict(d["config"])
     words, actions = Vocab(d["words"]), Vocab(d["actions"])
-    model, opt = _new(cfg, words, actions)
+    opt: torch.optim.Optimizer | None = None
+    if optimizer:
+        model, opt = _new(cfg, words, actions)
+        opt.load_state_dict(d["optimizer"])
+    else:
+        torch.manual_seed(cfg.seed)
+        model = NavModel(cfg.model, len(words), len(actions))
     model.load_state_dict(d["model"])
-    opt.load_state_dict(d["optimizer"])
     ck = Checkpoint(cfg, d["dataset"], words, actions, model, opt, int(d["step"]), list(d["losses"]),
                     tuple(d["episodes"]), float(d["seconds"]), [(int(s), float(v)) for s, v in d["val_losses"]],
                     d["best"], int(d["best_step"]), int(d["bad_evals"]), int(d["decays"]), bool(d["stopped_early"]),
@@ -260,6 +268,7 @@ def _loop(ck: Checkpoint, data: TrainingData, val: _Validation | None, out: Path
           on_step: StepCallback | None) -> None:
     cfg = ck.config
     model, opt = ck.model, ck.optimizer
+    assert opt is not None, "a checkpoint loaded with its optimiser"
     model.train()
     counts = cfg.counts()
     t0, base = time.monotonic(), ck.seconds

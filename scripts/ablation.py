@@ -46,15 +46,17 @@ GOALS = (("success", "SR", 0.40, 100, 1), ("ndtw", "nDTW", 0.60, 100, 1), ("ids_
 GOAL_TRAIN_MIN = 30.0
 REFERENCE_ARGS: tuple[str, ...] = (
     "--targets", "canonical", "--ids-pair", "--ids-corr", "--schedule", "cosine", "--patience", "0",
-    "--batch-size", "48", "--ids-ratio", "0.5", "--val-ids", "--holdout", "100", "--eval-every", "250",
-    "--threads", "2")
+    "--batch-size", "48", "--ids-ratio", "0.667", "--text-encoder", "attention", "--val-ids", "--holdout", "100",
+    "--eval-every", "250", "--threads", "2")
 """Options of the reference model's ``navida-data train`` beyond its defaults (the ablation's runs keep the
 defaults: the comparison is between objectives, at equal settings). Canonical targets, the pair CNN and the
 cost volume carry the IDS score (0.18 -> 0.29 -> 0.5); a half-cosine learning rate with no early stopping
-trains to the last step (the plateau rule had halved it 7 times by step 4,700 on 3,580 episodes); 24 VLN
-samples and 24 IDS triplets a step (5.6 steps a second at batch 48, against 7.3 at 24 + 8); the
-validation loss of 100 held-out episodes, VLN and IDS (``--val-ids``), picks the best weights; 2 threads, the
-machine's cores (docs/training.md: runs x2t, x2s1, x3t)."""
+trains to the last step (the plateau rule had halved it 7 times by step 4,700 on 3,580 episodes); 16 VLN
+samples and 32 IDS triplets a step (the IDS score follows the triplets seen in all, SR the VLN samples:
+docs/training.md, runs x3t, x3b, x3d); the attention instruction encoder (6.4 steps a second here at 2 threads,
+against 5.6 with the GRU); the validation loss of 100 held-out episodes, VLN and IDS (``--val-ids``), picks
+the best weights; 2 threads, the machine's cores."""
+
 HALF_WIDTH = 0.05          # conclusive when the SR interval excludes 0, or is narrower than +-5 points
 
 # --quick: a tiny build (24 episodes in 6 scenes, 8 of them val_unseen), 2 seeds, 30 steps, 4 eval episodes
@@ -66,9 +68,9 @@ QUICK_INGEST = {"episodes": 24, "episodes_per_scene": 4, "val_every": 3, "shards
 # episodes', sets the width of the SR interval: +-6 points at 5 seeds and 300 steps; at 500 steps +-6.1 at 7 seeds
 # and +-5.25 at 12 seeds at the scarce size, where the arms' spread is largest), 5 for each variant, every
 # val_unseen episode of pipelines/nav.toml (120);
-# the reference model 8,500 steps (~0.18 s a step at 2 threads here, trained alone: the 30 minutes of the goal
-# with the frame cache), scored on the first 800 val_unseen episodes of its build (pipelines/nav-xl.toml's 800)
-FULL = {"seeds": 12, "scarce_seeds": 16, "variant_seeds": 5, "reference_steps": 8500, "reference_episodes": 800,
+# the reference model 8,200 steps (~0.19 s a step at 2 threads here, trained alone: the 30 minutes of the goal,
+# the frame cache's decoding included), scored on the first 800 val_unseen episodes of its build (pipelines/nav-xl.toml's 800)
+FULL = {"seeds": 12, "scarce_seeds": 16, "variant_seeds": 5, "reference_steps": 8200, "reference_episodes": 800,
         "steps": 500, "batch": 16, "eval_every": 100, "scarce": 100, "eval_episodes": 120, "holdout": 20,
         "max_steps": 500}
 

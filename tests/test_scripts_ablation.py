@@ -253,7 +253,7 @@ def test_runs_and_the_reference_call_train_eval_nav_and_eval_ids(tmp_path, monke
     assert ab.do_reference(a).startswith("reference: ")
     train, nav, ids = (c[3:] for c in calls)
     assert train[1] == str(tmp_path / "big") and train[-2:] == ["--targets", "canonical"]
-    assert "--steps" in train and train[train.index("--steps") + 1] == "8500"
+    assert "--steps" in train and train[train.index("--steps") + 1] == "8200"
     assert "--baselines" in nav and nav[nav.index("--max-episodes") + 1] == "800" and nav[2] == str(tmp_path / "big")
     assert ids[2] == str(tmp_path / "big")
     for ext in ("nav.json", "ids.json", "pt.train.json"):
@@ -280,13 +280,13 @@ def test_the_reference_is_the_documented_run():
     args = list(ab.REFERENCE_ARGS)
     opt = {k: args[i + 1] for i, k in enumerate(args) if k.startswith("--") and i + 1 < len(args)
            and not args[i + 1].startswith("--")}
-    assert opt == {"--targets": "canonical", "--schedule": "cosine", "--patience": "0", "--ids-ratio": "0.5",
-                   "--batch-size": "48",
+    assert opt == {"--targets": "canonical", "--schedule": "cosine", "--patience": "0", "--ids-ratio": "0.667",
+                   "--batch-size": "48", "--text-encoder": "attention",
                    "--holdout": "100", "--eval-every": "250", "--threads": "2"}
     assert {"--ids-pair", "--ids-corr", "--val-ids"} <= set(args)
     a = ab.parse([])
-    assert (a.reference_steps, a.reference_episodes) == (8500, 800)
-    assert ab._per_step(ab.REFERENCE_ARGS) == "24 VLN samples + 24 IDS triplets"
+    assert (a.reference_steps, a.reference_episodes) == (8200, 800)
+    assert ab._per_step(ab.REFERENCE_ARGS) == "16 VLN samples + 32 IDS triplets"
     assert ab._per_step(()) == "16 VLN samples + 16 IDS triplets"
     assert a.reference_pipeline == ab.ROOT / "pipelines" / "nav-xxl.toml"
 

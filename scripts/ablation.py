@@ -69,7 +69,7 @@ QUICK_INGEST = {"episodes": 24, "episodes_per_scene": 4, "val_every": 3, "shards
 # and +-5.25 at 12 seeds at the scarce size, where the arms' spread is largest), 5 for each variant, every
 # val_unseen episode of pipelines/nav.toml (120);
 # the reference model 8,200 steps (~0.19 s a step at 2 threads here, trained alone: the 30 minutes of the goal,
-# the frame cache's decoding included), scored on the first 800 val_unseen episodes of its build (pipelines/nav-xl.toml's 800)
+# the frame cache's decoding included), scored on the first 800 val_unseen episodes of its build (nav-xl.toml's 800)
 FULL = {"seeds": 12, "scarce_seeds": 16, "variant_seeds": 5, "reference_steps": 8200, "reference_episodes": 800,
         "steps": 500, "batch": 16, "eval_every": 100, "scarce": 100, "eval_episodes": 120, "holdout": 20,
         "max_steps": 500}

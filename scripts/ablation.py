@@ -46,15 +46,15 @@ GOALS = (("success", "SR", 0.40, 100, 1), ("ndtw", "nDTW", 0.60, 100, 1), ("ids_
 GOAL_TRAIN_MIN = 30.0
 REFERENCE_ARGS: tuple[str, ...] = (
     "--targets", "canonical", "--ids-pair", "--ids-corr", "--schedule", "cosine", "--patience", "0",
-    "--batch-size", "48", "--ids-ratio", "0.667", "--text-encoder", "attention", "--val-ids", "--holdout", "100",
-    "--eval-every", "250", "--threads", "2")
+    "--batch-size", "48", "--ids-ratio", "0.667", "--val-ids", "--holdout", "100", "--eval-every", "250",
+    "--threads", "2")
 """Options of the reference model's ``navida-data train`` beyond its defaults (the ablation's runs keep the
 defaults: the comparison is between objectives, at equal settings). Canonical targets, the pair CNN and the
 cost volume carry the IDS score (0.18 -> 0.29 -> 0.5); a half-cosine learning rate with no early stopping
 trains to the last step (the plateau rule had halved it 7 times by step 4,700 on 3,580 episodes); 16 VLN
 samples and 32 IDS triplets a step (the IDS score follows the triplets seen in all, SR the VLN samples:
-docs/training.md, runs x3t, x3b, x3d); the attention instruction encoder (6.4 steps a second here at 2 threads,
-against 5.6 with the GRU); the validation loss of 100 held-out episodes, VLN and IDS (``--val-ids``), picks
+docs/training.md, runs x3t, x3b, x3d; the attention instruction encoder, 15% faster a step, lost 10 points of SR:
+run x3e); the validation loss of 100 held-out episodes, VLN and IDS (``--val-ids``), picks
 the best weights; 2 threads, the machine's cores."""
 
 HALF_WIDTH = 0.05          # conclusive when the SR interval excludes 0, or is narrower than +-5 points

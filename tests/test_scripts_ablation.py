@@ -281,7 +281,7 @@ def test_the_reference_is_the_documented_run():
     opt = {k: args[i + 1] for i, k in enumerate(args) if k.startswith("--") and i + 1 < len(args)
            and not args[i + 1].startswith("--")}
     assert opt == {"--targets": "canonical", "--schedule": "cosine", "--patience": "0", "--ids-ratio": "0.667",
-                   "--batch-size": "48", "--text-encoder": "attention",
+                   "--batch-size": "48",
                    "--holdout": "100", "--eval-every": "250", "--threads": "2"}
     assert {"--ids-pair", "--ids-corr", "--val-ids"} <= set(args)
     a = ab.parse([])

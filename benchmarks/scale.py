@@ -465,32 +465,30 @@ os.environ["NAVIDA_NO_PROGRESS"] = "1"
 import navida_data.stages.runner as runner
 from navida_data.core.hpac import HPACConfig
 from navida_data.engine import LocalEngine
-from navida_data.stages.chunk import run_chunk
-from navida_data.stages.ids import IDSConfig, run_build_ids
-from navida_data.stages.vln import VLNConfig, run_build_vln
+from navida_data.stages.chunk import chunk_spec
+from navida_data.stages.ids import IDSConfig, ids_spec
+from navida_data.stages.vln import VLNConfig, vln_spec
 
 base, work, rounds = Path(sys.argv[1]), Path(sys.argv[2]), int(sys.argv[3])
-job_of, jobs = runner._run_job, []
+chain_of, make_engine, jobs = runner._run_chain, runner.make_engine, []
 
 def timed(job):  # in whichever process runs the job (forked workers see this module's attribute)
     r0, c0 = resource.getrusage(resource.RUSAGE_SELF), time.process_time()
-    rec = job_of(job)
+    made, kept = chain_of(job)
     r1 = resource.getrusage(resource.RUSAGE_SELF)
-    return {**rec, "_bench": (time.process_time() - c0, r1.ru_minflt - r0.ru_minflt)}
+    return made, kept, (time.process_time() - c0, r1.ru_minflt - r0.ru_minflt)
 
-def collect(results):
-    for rec in results:
-        jobs.append(rec.pop("_bench"))
-        yield rec
+class Counted:
+    def __init__(self, engine):
+        self.engine = engine
+    def map(self, fn, todo):
+        for made, kept, bench in self.engine.map(fn, todo):
+            jobs.append(bench)
+            yield made, kept
 
-runner._run_job = timed
-run_jobs = runner.run_jobs
-def counted(todo, engine, desc, known=None, show_empty=True):
-    class E:
-        def map(self, fn, js):
-            return collect(engine.map(fn, js))
-    return run_jobs(todo, E(), desc, known, show_empty)
-runner.run_jobs = counted
+runner._run_chain = timed
+runner.make_engine = lambda engine: Counted(make_engine(engine))
+specs = [chunk_spec(HPACConfig()), ids_spec(IDSConfig(), HPACConfig()), vln_spec(VLNConfig())]
 out = {1: [], 2: []}
 for r in range(rounds + 1):  # round 0 warms this process's imports and allocator
     for w in (1, 2):
@@ -498,9 +496,7 @@ for r in range(rounds + 1):  # round 0 warms this process's imports and allocato
         shutil.copytree(base, work)
         jobs.clear()
         eng, t = LocalEngine(w), time.perf_counter()
-        run_chunk(work, HPACConfig(), eng)
-        run_build_ids(work, IDSConfig(), eng)
-        run_build_vln(work, VLNConfig(), eng)
+        runner.run_stages(work, specs, eng)
         if r:
             out[w].append((time.perf_counter() - t, sum(c for c, _ in jobs), sum(f for _, f in jobs)))
 shutil.rmtree(work, ignore_errors=True)
@@ -512,7 +508,7 @@ print(json.dumps(out))
 def bench_scaling_warm(ctx: Context) -> list[Result]:
     """3e: the default two equal shards of 1,800 episodes, the three sample stages in ONE process that has
     imported everything (no start-up in the figure), 1 worker against 2; with the jobs' own CPU seconds and
-    minor page faults (``ru_minflt``), summed over the six jobs, to show what a fresh worker process costs
+    minor page faults (``ru_minflt``), summed over the jobs (one a shard), to show what a fresh worker process costs
     each job."""
     n = 300 if ctx.quick else 1800
     base = ctx.tmp / f"warm-{n}"
@@ -527,8 +523,9 @@ def bench_scaling_warm(ctx: Context) -> list[Result]:
     ratio = best[1][0] / best[2][0]
     return [Result(f"3e. sample building scaling {n} episodes in 2 equal shards, one warm process", ratio, "x",
                    "1 worker (s)", best[1][0], ratio, ">= 1.7x", ratio >= 1.7,
-                   note=f"chunk + build-ids + build-vln in a process that has imported them, least of 3 rounds: "
-                        f"1 worker {best[1][0]:.2f} s wall, its 6 jobs {best[1][1]:.2f} CPU s and "
+                   note=f"chunk + build-ids + build-vln as `build` runs them (one job per shard through the three "
+                        f"stages) in a process that has imported them, least of 3 rounds: "
+                        f"1 worker {best[1][0]:.2f} s wall, its 2 jobs {best[1][1]:.2f} CPU s and "
                         f"{best[1][2]:,} minor page faults; 2 workers {best[2][0]:.2f} s wall, the same jobs "
                         f"{best[2][1]:.2f} CPU s and {best[2][2]:,} faults (forked workers fault in each job's "
                         f"working set afresh)")]

@@ -92,3 +92,97 @@ def test_too_many_rejects_reports_the_ingest_entry_then_raises(tmp_path: Path) -
     with pytest.raises(TooManyRejects):
         build(p, tmp_path / "d", on_stage=lambda s, entry, resumed: seen.append(f"{s}:{entry['complete']}"))
     assert seen == ["ingest:False"]
+
+
+def _files(root: Path) -> dict[str, bytes]:
+    """Every file of a dataset (shards, progress records, manifest, card), but its lock."""
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*"))
+            if p.is_file() and p.name != layout.LOCK}
+
+
+def _stage_by_stage(pl, out: Path) -> None:  # type: ignore[no-untyped-def]
+    """The pipeline's stages one at a time, as the stage commands run them."""
+    from navida_data.stages.chunk import run_chunk
+    from navida_data.stages.ids import run_build_ids
+    from navida_data.stages.ingest import ingest_stage
+    from navida_data.stages.vln import run_build_vln
+
+    ingest_stage(pl.source, out, pl.ingest, False, 1)
+    run_chunk(out, pl.chunk, 1)
+    run_build_ids(out, pl.ids, 1)
+    run_build_vln(out, pl.vln, 1)
+
+
+@pytest.mark.parametrize("variant", ["plain", "noised"])
+def test_the_sample_stages_as_one_job_per_shard_write_what_the_stage_commands_write(tmp_path: Path,
+                                                                                    variant: str) -> None:
+    """A build takes each shard through chunk, ids and vln in one job; the bytes are those of the
+    stages run one at a time (noised IDS re-chunks with the chunking's config, not yet recorded)."""
+    from navida_data.pipeline import load_pipeline
+    from navida_data.stages.build import run_pipeline
+
+    p = tmp_path / "p.toml"
+    p.write_text(PIPELINE.replace("[ids]\n", f'[ids]\nvariant = "{variant}"\n'))
+    pl = load_pipeline(p)
+    _stage_by_stage(pl, tmp_path / "staged")
+    for workers in (1, 2):
+        res = run_pipeline(pl, tmp_path / f"built{workers}", engine=workers)
+        assert _files(tmp_path / f"built{workers}") == _files(tmp_path / "staged"), workers
+        assert [res.stages[s]["resumed_shards"] for s in ("chunk", "ids", "vln")] == [0, 0, 0]
+
+
+def test_a_build_and_the_stage_commands_resume_each_others_shards(tmp_path: Path) -> None:
+    from navida_data.pipeline import load_pipeline
+    from navida_data.stages.build import run_pipeline
+    from navida_data.stages.chunk import run_chunk
+    from navida_data.stages.ids import run_build_ids
+    from navida_data.stages.ingest import ingest_stage
+    from navida_data.stages.vln import run_build_vln
+
+    p = tmp_path / "p.toml"
+    p.write_text(PIPELINE)
+    pl = load_pipeline(p)
+    d = tmp_path / "d"
+    run_pipeline(pl, d)
+    before = _files(d)
+    assert run_chunk(d, pl.chunk)["resumed_shards"] == 2
+    assert run_build_ids(d, pl.ids)["resumed_shards"] == 2 and run_build_vln(d, pl.vln)["resumed_shards"] == 2
+    assert _files(d) == before
+    # a dataset chunked by the command: the build keeps the chunks and makes the samples
+    e = tmp_path / "e"
+    ingest_stage(pl.source, e, pl.ingest, False, 1)
+    run_chunk(e, pl.chunk)
+    res = run_pipeline(pl, e, engine=2)
+    assert [res.stages[s]["resumed_shards"] for s in ("chunk", "ids", "vln")] == [2, 0, 0]
+    assert _files(e) == before
+
+
+def test_a_build_interrupted_within_a_shards_job_resumes_each_stage_where_it_stopped(tmp_path: Path,
+                                                                                     monkeypatch) -> None:
+    """Shard 1's job dies in its IDS step: its chunks are recorded, shard 0 is whole; a rerun keeps
+    those, builds the rest, and ends with the bytes of a build never interrupted."""
+    from navida_data.pipeline import load_pipeline
+    from navida_data.stages import ids as ids_module
+    from navida_data.stages.build import run_pipeline
+
+    p = tmp_path / "p.toml"
+    p.write_text(PIPELINE)
+    pl = load_pipeline(p)
+    run_pipeline(pl, tmp_path / "whole")
+    real = ids_module.ids_shard
+
+    def dies_on_shard_1(root, shard, cfg, hpac=None):  # type: ignore[no-untyped-def]
+        if shard == 1:
+            raise KeyboardInterrupt
+        return real(root, shard, cfg, hpac)
+
+    monkeypatch.setattr(ids_module, "ids_shard", dies_on_shard_1)
+    d = tmp_path / "d"
+    with pytest.raises(KeyboardInterrupt):
+        run_pipeline(pl, d)
+    assert "ids" not in load_manifest(d)["stages"] and "chunk" not in load_manifest(d)["stages"]
+    assert (d / layout.PROGRESS_DIR / "chunk" / "shard-00001.json").is_file()
+    monkeypatch.setattr(ids_module, "ids_shard", real)
+    res = run_pipeline(pl, d)
+    assert [res.stages[s]["resumed_shards"] for s in ("chunk", "ids", "vln")] == [2, 1, 1]
+    assert _files(d) == _files(tmp_path / "whole")

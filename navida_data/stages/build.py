@@ -15,10 +15,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from navida_data.engine import EngineConfig, EngineLike, LocalEngine, make_engine
-from navida_data.stages.chunk import run_chunk
-from navida_data.stages.ids import run_build_ids
+from navida_data.stages.chunk import chunk_spec
+from navida_data.stages.ids import ids_spec
 from navida_data.stages.ingest import IngestResult, OnStage, ingest_stage
-from navida_data.stages.vln import run_build_vln
+from navida_data.stages.runner import run_stages
+from navida_data.stages.vln import vln_spec
 from navida_data.storage.dataset_dir import writing
 from navida_data.storage.model import StageResult
 
@@ -58,11 +59,15 @@ def run_pipeline(pl: Pipeline, out: Path, overwrite: bool = False, engine: Engin
     # one writer lock for every stage; a kept pool is joined before the lock is released (its workers hold it)
     with writing(out, overwrite), (closing(eng) if isinstance(eng, LocalEngine) else nullcontext()):
         result = BuildResult(ingest_stage(pl.source, out, pl.ingest, overwrite, eng, on_stage))
-        done("chunk", run_chunk(out, pl.chunk, eng))
+        # the sample stages as one job per shard: a worker takes its shard through chunk, ids and vln
+        specs = {"chunk": chunk_spec(pl.chunk)}
         if pl.ids is not None:
-            done("ids", run_build_ids(out, pl.ids, eng))
+            specs["ids"] = ids_spec(pl.ids, pl.chunk if pl.ids.chunking == "" else None)
         if pl.vln is not None:
-            done("vln", run_build_vln(out, pl.vln, eng))
+            specs["vln"] = vln_spec(pl.vln)
+        entries = run_stages(out, list(specs.values()), eng)
+        for stage, spec in specs.items():
+            done(stage, entries[spec.stage])
     return result
 
 

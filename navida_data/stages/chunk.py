@@ -34,7 +34,7 @@ from navida_data.core.hpac import (
 from navida_data.core.records import Record, row_records
 from navida_data.engine import EngineLike
 from navida_data.errors import ConfigError
-from navida_data.stages.runner import run_stage
+from navida_data.stages.runner import StageSpec, run_stages
 from navida_data.storage import layout
 from navida_data.storage.model import StageResult
 from navida_data.storage.schemas import CHUNK, SUB_ACTION, get_schema
@@ -189,12 +189,18 @@ def chunk_shard(root: Path, shard: int, cfg: HPACConfig,
     return {table: w.records}, chunk_counts(out, traj.num_rows)
 
 
-def run_chunk(root: Path, cfg: HPACConfig, engine: EngineLike = None, *, name: str = "") -> StageResult:
-    """Chunk every record of the dataset at ``root`` on ``engine``. ``name`` makes a
-    named chunking (stage ``chunk_<name>``, table ``chunks_<name>``) beside the default one, for
-    samples configs built with ``chunking=name``."""
+def chunk_spec(cfg: HPACConfig, name: str = "") -> StageSpec:
+    """The chunk stage as :func:`~navida_data.stages.runner.run_stages` runs it; ``name`` makes a named
+    chunking (stage ``chunk_<name>``, table ``chunks_<name>``) beside the default one, for samples
+    configs built with ``chunking=name``."""
     if name and not layout.NAME_RE.match(name):
         raise ConfigError(f"chunking name {name!r}: use lower-case letters, digits and _")
     stage = layout.chunk_stage(name)
-    return run_stage(root, stage, cfg, partial(chunk_shard, table=layout.stage_tables(stage)[0]),
-                     engine, f"chunk {name}".strip(), upstream=("ingest",))
+    return StageSpec(stage, cfg, partial(chunk_shard, table=layout.stage_tables(stage)[0]), ("ingest",),
+                     f"chunk {name}".strip())
+
+
+def run_chunk(root: Path, cfg: HPACConfig, engine: EngineLike = None, *, name: str = "") -> StageResult:
+    """Chunk every record of the dataset at ``root`` on ``engine`` (``name``: see :func:`chunk_spec`)."""
+    spec = chunk_spec(cfg, name)
+    return run_stages(root, [spec], engine)[spec.stage]

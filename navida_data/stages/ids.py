@@ -9,6 +9,7 @@ triplets once, however many records share it.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +22,7 @@ from navida_data.core.variants import LETTERS, IdsVariant, mcq_options, mcq_prom
 from navida_data.engine import EngineLike
 from navida_data.errors import ConfigError
 from navida_data.stages.chunk import chunk_to_dict
-from navida_data.stages.runner import run_stage
+from navida_data.stages.runner import StageSpec, run_stages
 from navida_data.stages.samples import (
     SampleColumns,
     SampleConfig,
@@ -151,12 +152,16 @@ def noised_chunk_rows(row: dict[str, Any], chunk_rows: list[dict[str, Any]], hpa
     return out
 
 
-def ids_shard(root: Path, shard: int, cfg: IDSConfig) -> tuple[dict[str, list[FileRecord]], dict[str, int]]:
+def ids_shard(root: Path, shard: int, cfg: IDSConfig,
+              hpac: HPACConfig | None = None) -> tuple[dict[str, list[FileRecord]], dict[str, int]]:
+    """One shard's IDS samples; ``hpac``: the chunking's config for the noised variant (default: the
+    manifest's entry of the chunking)."""
     table = cfg.config_name()
     traj, by_ep, frameless = load_inputs(root, shard, "ids",
                                          layout.stage_tables(layout.chunk_stage(cfg.chunking))[0])
-    hpac = None
-    if cfg.variant == IdsVariant.noised:
+    if cfg.variant != IdsVariant.noised:
+        hpac = None
+    elif hpac is None:
         hpac = HPACConfig.from_stage_config(load_manifest(root)["stages"][layout.chunk_stage(cfg.chunking)]["config"])
     mcq_seed = cfg.seed if cfg.variant == IdsVariant.mcq else None
     frames = shard_frames(root, shard) if cfg.embed_images and traj else None
@@ -188,8 +193,17 @@ def ids_shard(root: Path, shard: int, cfg: IDSConfig) -> tuple[dict[str, list[Fi
     return {table: w.records}, counts
 
 
+def ids_spec(cfg: IDSConfig, chunking: HPACConfig | None = None) -> StageSpec:
+    """The IDS stage as :func:`~navida_data.stages.runner.run_stages` runs it. ``chunking``: the config of
+    the chunking the stage is built on, for the noised variant (which re-chunks noised actions with it)
+    where that chunking is not recorded yet because it runs in the same jobs; otherwise the variant reads
+    it from the manifest."""
+    fn = ids_shard if chunking is None or cfg.variant != IdsVariant.noised else partial(ids_shard, hpac=chunking)
+    return StageSpec(cfg.config_name(), cfg, fn, ("ingest", layout.chunk_stage(cfg.chunking)), "build-ids")
+
+
 def run_build_ids(root: Path, cfg: IDSConfig, engine: EngineLike = None) -> StageResult:
     """Build IDS triplets on ``engine``; writes the samples config :meth:`IDSConfig.config_name`
     (``ids`` by default)."""
-    return run_stage(root, cfg.config_name(), cfg, ids_shard, engine, "build-ids",
-                     upstream=("ingest", layout.chunk_stage(cfg.chunking)))
+    spec = ids_spec(cfg)
+    return run_stages(root, [spec], engine)[spec.stage]

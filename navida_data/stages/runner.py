@@ -7,8 +7,9 @@ records, in shard order). The runner keeps a shard whose progress record (writte
 files) has the stage's key and the fields its job expects and whose files are on disk unchanged
 (:func:`kept_record`, the one resume path), runs the other jobs on the engine, and clears stale
 outputs by one rule (:func:`clear_stale`). Ingest's key, jobs and reduce are in
-:mod:`navida_data.stages.ingest`; :func:`run_stage` is those of the sample stages, which are pure
-functions of (input shard, frozen config, seed).
+:mod:`navida_data.stages.ingest`; :func:`run_stages` is those of the sample stages, which are pure
+functions of (input shard, frozen config, seed): it runs one or more of them (a build: chunk, ids and
+vln) as one job per shard (:class:`ChainJob`), each stage's shard after the one it is built on.
 
 A sample stage's manifest entry records its key (of its config and its upstream stages' keys); each
 of its shard jobs has its own key (:func:`shard_key`): of the config and of what its shard is made
@@ -226,39 +227,140 @@ class _Counted:
         return files, {"counts": counts}
 
 
-def run_stage(root: Path, stage: str, params: Any, fn: ShardFn, engine: EngineLike = None,
-              desc: str | None = None, upstream: tuple[str, ...] | None = None) -> StageResult:
-    """Run ``fn`` over every shard of the dataset at ``root``; returns the stage's manifest entry.
-    ``upstream`` names the stages a named stage (``chunk_n1``, ``ids_mcq``) depends on.
-    The whole stage holds the dataset's writer lock (see :mod:`navida_data.storage.dataset_dir`)."""
+@dataclass(frozen=True)
+class StageSpec:
+    """One sample stage as :func:`run_stages` runs it: ``fn(root, shard, params)`` writes a shard of
+    ``stage``, which is built on the stages ``upstream``; ``config`` is what the stage's key and manifest
+    entry record (default: ``params`` as a dict), ``desc`` its name on a progress bar."""
+
+    stage: str
+    params: Any
+    fn: ShardFn
+    upstream: tuple[str, ...]
+    desc: str = ""
+    config: Mapping[str, Any] | None = None
+
+    def config_dict(self) -> dict[str, Any]:
+        if self.config is not None:
+            return dict(self.config)
+        p = self.params
+        return asdict(p) if is_dataclass(p) and not isinstance(p, type) else dict(p)
+
+
+def run_stages(root: Path, specs: Sequence[StageSpec], engine: EngineLike = None) -> dict[str, StageResult]:
+    """Run the sample stages ``specs`` (each after the ones it is built on) as ONE job per shard: a
+    worker runs a shard through every stage in turn, with no barrier between stages, and the stages'
+    manifest entries are recorded together when every shard is done; returns them by stage. Each stage's
+    shards, progress records, keys and entries are those that running the stages one at a time gives: a
+    shard is kept or rebuilt per stage by the same rule (:func:`kept_record` of the job's
+    :func:`shard_key`), so either way resumes the other's work.
+    The whole run holds the dataset's writer lock (see :mod:`navida_data.storage.dataset_dir`)."""
     load_manifest(root)  # a dataset, before anything is created in it
     with dataset_lock(root):
-        return _run_locked(root, stage, params, fn, engine, desc, upstream or UPSTREAM[stage])
+        return _run_locked(root, specs, engine)
 
 
-def _run_locked(root: Path, stage: str, params: Any, fn: ShardFn, engine: EngineLike,
-                desc: str | None, needs: tuple[str, ...]) -> StageResult:
+@dataclass(frozen=True)
+class _Link:
+    """One stage of a :class:`ChainJob`: its job's fields, less the shard and the key."""
+
+    stage: str
+    config: Mapping[str, Any]
+    params: Any
+    fn: ShardFn
+    upstream: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class ChainJob:
+    """One shard through the stages ``links``, in order. ``bases`` is the shard's base (:func:`shard_bases`)
+    in each upstream stage outside the chain; ``done`` the records of the first links, kept already."""
+
+    root: Path
+    shard: int
+    links: tuple[_Link, ...]
+    bases: Mapping[str, Any]
+    done: tuple[dict[str, Any], ...] = ()
+
+    @property
+    def stage(self) -> str:
+        """How an error names the job's stages (:func:`~navida_data.engine.describe_job`)."""
+        return "/".join(link.stage for link in self.links)
+
+    def job(self, i: int, made: Sequence[Mapping[str, Any]]) -> Job:
+        """Link ``i``'s job, its key of its upstream shards: outside the chain, ``bases``; in it, the records
+        ``made`` (of links ``0..i-1``)."""
+        link, inner = self.links[i], {lk.stage: rec for lk, rec in zip(self.links, made)}
+        ups = {u: _base_of(inner[u], u) if u in inner else self.bases.get(u) for u in link.upstream}
+        return Job(self.root, link.stage, self.shard, shard_key(link.stage, link.config, ups), link.params,
+                   _Counted(link.fn))
+
+
+def _base_of(rec: Mapping[str, Any], stage: str) -> dict[str, Any]:
+    """A shard's base (:func:`shard_bases`) from its own progress record in ``stage``: the key it was made
+    under, and its files' sha256 in the order the stage's manifest entry lists them."""
+    files = rec["files"]
+    return {"key": rec["key"], "files": [f["sha256"] for t in layout.stage_tables(stage) for f in files.get(t, [])]}
+
+
+def _run_chain(job: ChainJob) -> tuple[list[dict[str, Any]], list[bool]]:
+    """Every link's record of ``job``'s shard, and whether it was kept: the kept ones given, then each
+    link run, or kept where a link before it was rebuilt unchanged (its key is then the same)."""
+    made, kept = list(job.done), [True] * len(job.done)
+    for i in range(len(made), len(job.links)):
+        j = job.job(i, made)
+        rec = kept_record(j) if i > len(job.done) else None
+        kept.append(rec is not None)
+        made.append(rec if rec is not None else _run_job(j))
+    return made, kept
+
+
+def _run_locked(root: Path, specs: Sequence[StageSpec], engine: EngineLike) -> dict[str, StageResult]:
     m = load_manifest(root)
-    entries = {u: require_stage(m, root, u, HINTS.get(u, hint_of(u))) for u in needs}
-    upstream = {u: e["key"] for u, e in entries.items()}
-    config = asdict(params) if is_dataclass(params) and not isinstance(params, type) else dict(params)
-    key = stage_key({"stage": stage, "config": config, "upstream": upstream})
-    clear_stale(root, m, stage, key)
-    remove_stale_tmp(root, layout.stage_tables(stage))
+    keys: dict[str, str] = {}
+    outside: dict[str, StageEntry] = {}
+    links = []
+    for spec in specs:
+        for u in spec.upstream:
+            if u not in keys and u not in outside:
+                outside[u] = require_stage(m, root, u, HINTS.get(u, hint_of(u)))
+        config = spec.config_dict()
+        upstream = {u: keys[u] if u in keys else outside[u]["key"] for u in spec.upstream}
+        keys[spec.stage] = stage_key({"stage": spec.stage, "config": config, "upstream": upstream})
+        clear_stale(root, m, spec.stage, keys[spec.stage])
+        remove_stale_tmp(root, layout.stage_tables(spec.stage))
+        links.append((_Link(spec.stage, config, spec.params, spec.fn, spec.upstream), upstream))
     shards = shard_ids(m)
-    bases = {u: shard_bases(root, u, e) for u, e in entries.items()}
-    jobs = [Job(root, stage, k, shard_key(stage, config, {u: b.get(k) for u, b in bases.items()}), params,
-                _Counted(fn)) for k in shards]
-    records, kept = run_jobs(jobs, make_engine(engine), desc or stage)
-    ordered: list[ProgressRecord] = [records[k] for k in shards]  # type: ignore[misc]
-    counts: dict[str, int] = {}
-    for rec in ordered:
-        for c, v in rec["counts"].items():
-            counts[c] = counts.get(c, 0) + v
-    tables = layout.stage_tables(stage)
-    entry: StageEntry = {"complete": True, "key": key, "config": config, "upstream": upstream, "counts": counts,
-                         "files": {t: [f for rec in ordered for f in rec["files"].get(t, [])] for t in tables}}
+    bases = {u: shard_bases(root, u, e) for u, e in outside.items()}
+    chain = tuple(link for link, _ in links)
+    records: dict[int, tuple[list[dict[str, Any]], list[bool]]] = {}
+    todo = []
+    for k in shards:
+        base = {u: b.get(k) for u, b in bases.items()}
+        done: list[dict[str, Any]] = []
+        while len(done) < len(chain) and (rec := kept_record(ChainJob(root, k, chain, base).job(len(done), done))):
+            done.append(rec)
+        if len(done) == len(chain):
+            records[k] = done, [True] * len(chain)
+        else:
+            todo.append(ChainJob(root, k, chain, base, tuple(done)))
+    desc = " + ".join(spec.desc or spec.stage for spec in specs)
+    with closing(tracked(make_engine(engine).map(_run_chain, todo), desc, len(todo))) as results:
+        for recs, kept in results:
+            records[recs[0]["shard"]] = recs, kept
     m = load_manifest(root)
-    m["stages"][stage] = entry
+    out: dict[str, StageResult] = {}
+    for i, (spec, (link, upstream)) in enumerate(zip(specs, links)):
+        ordered: list[ProgressRecord] = [records[k][0][i] for k in shards]  # type: ignore[misc]
+        counts: dict[str, int] = {}
+        for r in ordered:
+            for c, v in r["counts"].items():
+                counts[c] = counts.get(c, 0) + v
+        tables = layout.stage_tables(spec.stage)
+        entry: StageEntry = {"complete": True, "key": keys[spec.stage], "config": dict(link.config),
+                             "upstream": upstream, "counts": counts,
+                             "files": {t: [f for r in ordered for f in r["files"].get(t, [])] for t in tables}}
+        m["stages"][spec.stage] = entry
+        out[spec.stage] = StageResult(**entry, resumed_shards=sum(records[k][1][i] for k in shards))
     publish(root, m)
-    return StageResult(**entry, resumed_shards=kept)
+    return out

@@ -17,7 +17,7 @@ from navida_data.core.prompts import SYSTEM_PROMPT, vln_prompt
 from navida_data.core.records import row_records
 from navida_data.engine import EngineLike
 from navida_data.errors import ConfigError, DatasetError
-from navida_data.stages.runner import run_stage
+from navida_data.stages.runner import StageSpec, run_stages
 from navida_data.stages.samples import (
     SampleColumns,
     SampleConfig,
@@ -119,7 +119,12 @@ def vln_shard(root: Path, shard: int, cfg: VLNConfig) -> tuple[dict[str, list[Fi
                                 **({"trajectories_without_frames": frameless} if frameless else {})}
 
 
+def vln_spec(cfg: VLNConfig) -> StageSpec:
+    """The VLN stage as :func:`~navida_data.stages.runner.run_stages` runs it."""
+    return StageSpec(cfg.config_name(), cfg, vln_shard, ("ingest", layout.chunk_stage(cfg.chunking)), "build-vln")
+
+
 def run_build_vln(root: Path, cfg: VLNConfig, engine: EngineLike = None) -> StageResult:
     """Build chunked VLN samples on ``engine``; writes the samples config :meth:`VLNConfig.config_name`."""
-    return run_stage(root, cfg.config_name(), cfg, vln_shard, engine, "build-vln",
-                     upstream=("ingest", layout.chunk_stage(cfg.chunking)))
+    spec = vln_spec(cfg)
+    return run_stages(root, [spec], engine)[spec.stage]

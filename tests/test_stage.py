@@ -33,14 +33,16 @@ HOOK = Path(__file__).resolve().parent / "kill_hook"
 
 # (file pattern, K, when, workers): the K-th commit of a matching file in the run is the kill point;
 # "before"/"after" its rename kill the main process and the committing process, "main" (Ray) kills only
-# the main process after the rename. >= 2 points in each stage, 4 of them in worker processes.
+# the main process after the rename. >= 2 points in each stage, 4 of them in worker processes. A build
+# takes each shard through chunk, ids and vln in one job, so every point of the sample stages is in a job.
 POINTS = [
     (r"/frames/", 1, "before", 1),
     (r"/_progress/ingest/", 2, "after", 2),
     (r"/trajectories/", 1, "after", 1),
     (r"/rejects\.jsonl$", 1, "after", 1),
+    (r"/manifest\.json$", 1, "after", 1),  # the ingest's: killed between ingest and the sample stages
     (r"/chunks/", 2, "before", 2),
-    (r"/manifest\.json$", 2, "after", 1),  # ingest's, then chunk's: killed between two stages
+    (r"/_progress/chunk/", 2, "after", 1),  # killed between two stages of one shard's job
     (r"/ids/", 1, "after", 2),
     (r"/_progress/ids/", 2, "before", 1),
     (r"/vln/", 1, "before", 1),
@@ -163,7 +165,7 @@ def _kill_and_resume(tmp: Path, reference: tuple[Path, dict[str, bytes]], points
 
 @pytest.mark.slow
 @pytest.mark.timeout(600)
-def test_build_killed_at_ten_points_over_every_stage_resumes_to_identical_bytes(tmp_path, reference):
+def test_build_killed_at_eleven_points_over_every_stage_resumes_to_identical_bytes(tmp_path, reference):
     _kill_and_resume(tmp_path, reference, POINTS, "local")
 
 

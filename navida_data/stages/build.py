@@ -1,10 +1,12 @@
 """``build``: every stage of a pipeline file, in order, under one writer lock.
 
-The sequence lives here, not in the CLI: ingest, then chunk, then build-ids and build-vln where
-the pipeline has them, all on one engine. A caller that wants to show progress between stages
-(the CLI prints a table per stage) passes ``on_stage``; it is called with each stage's manifest
-entry as soon as that stage is recorded, and for ingest also when too many episodes were
-rejected, before the error propagates.
+The sequence lives here, not in the CLI: ingest, then chunk, build-ids and build-vln where the
+pipeline has them, all on one engine. The sample stages run as one job per shard
+(:func:`~navida_data.stages.runner.run_stages`): a worker takes its shard through the three in turn,
+and their manifest entries are recorded together. A caller that wants to show progress between
+stages (the CLI prints a table per stage) passes ``on_stage``; it is called with each stage's
+manifest entry as soon as that stage is recorded (the sample stages' one after the other, when all
+three are), and for ingest also when too many episodes were rejected, before the error propagates.
 """
 
 from __future__ import annotations

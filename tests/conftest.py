@@ -10,6 +10,12 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from hypothesis import settings
+
+# property tests check results, not speed: no per-example deadline (hypothesis's default, 200 ms of
+# wall time, fails an example that a busy 2-core CI machine merely ran slowly)
+settings.register_profile("navida", deadline=None)
+settings.load_profile("navida")
 
 os.environ.setdefault("NAVIDA_NO_PROGRESS", "1")
 os.environ.setdefault("HF_DATASETS_OFFLINE", "1")

@@ -188,9 +188,9 @@ class LocalEngine:
 
     Each :meth:`map` starts its pool and joins it before it returns, unless ``keep``: then a map that ends
     cleanly leaves the pool's workers running for the next map of the same size, until :meth:`close` (a
-    build's stages share warm workers: a fresh worker faults in each job's memory afresh, which costs a
-    1,800-episode sample stage about a third of what the second worker gives; ``benchmarks/`` 3e). Whoever
-    keeps a pool closes it before releasing the dataset's lock: the workers inherit its descriptor."""
+    build's ingest and its sample stages share warm workers: a fresh worker faults in each job's memory
+    afresh, which ``benchmarks/`` 3e counts). Whoever keeps a pool closes it before releasing the dataset's
+    lock: the workers inherit its descriptor."""
 
     name = "local"
 

@@ -186,3 +186,23 @@ def test_a_build_interrupted_within_a_shards_job_resumes_each_stage_where_it_sto
     res = run_pipeline(pl, d)
     assert [res.stages[s]["resumed_shards"] for s in ("chunk", "ids", "vln")] == [2, 1, 1]
     assert _files(d) == _files(tmp_path / "whole")
+
+
+def test_run_stages_checks_every_upstream_before_it_clears_anything(tmp_path: Path) -> None:
+    """A stage after the one it is built on, and a missing upstream: refused before any output goes."""
+    from navida_data.core.hpac import HPACConfig
+    from navida_data.errors import DatasetError
+    from navida_data.stages.chunk import chunk_spec
+    from navida_data.stages.ids import IDSConfig, ids_spec
+    from navida_data.stages.runner import run_stages
+
+    p = tmp_path / "p.toml"
+    p.write_text(PIPELINE)
+    d = tmp_path / "d"
+    build(p, d)
+    before = _files(d)
+    with pytest.raises(ValueError, match="must come before it"):
+        run_stages(d, [ids_spec(IDSConfig()), chunk_spec(HPACConfig(seed=4))])
+    with pytest.raises(DatasetError, match="chunk_x"):  # ids on a named chunking never made
+        run_stages(d, [chunk_spec(HPACConfig(seed=4)), ids_spec(IDSConfig(chunking="x"))])
+    assert _files(d) == before

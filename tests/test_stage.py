@@ -7,9 +7,10 @@ killed run outlives it.
 Kill points are injected by ``tests/kill_hook/sitecustomize.py`` into every process of the run
 (main, pool workers, Ray workers). A point is "the K-th commit of a file matching PATTERN in this
 run", counted over all processes; commits racing after it are killed too, so a run records at most
-K shards of the stage it is killed in, whatever order its workers run in, and every later point
-of that stage still has shards left to reach (the points' K per stage sum to fewer than its 4
-shards). The test asserts that each point fired.
+K matching commits, whatever order its workers run in, and every later point still has commits left
+to reach (each pattern's K is below the 4 shards, and a build takes each shard through chunk, ids and
+vln in one job, so a kill in one stage leaves the later stages of the other shards undone). The test
+asserts that each point fired.
 """
 
 from __future__ import annotations

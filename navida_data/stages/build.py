@@ -5,8 +5,9 @@ pipeline has them, all on one engine. The sample stages run as one job per shard
 (:func:`~navida_data.stages.runner.run_stages`): a worker takes its shard through the three in turn,
 and their manifest entries are recorded together. A caller that wants to show progress between
 stages (the CLI prints a table per stage) passes ``on_stage``; it is called with each stage's
-manifest entry as soon as that stage is recorded (the sample stages' one after the other, when all
-three are), and for ingest also when too many episodes were rejected, before the error propagates.
+manifest entry as soon as that stage is recorded (the sample stages' one after the other, once every
+shard is through them), and for ingest also when too many episodes were rejected, before the error
+propagates.
 """
 
 from __future__ import annotations

@@ -450,7 +450,7 @@ def _ingest_locked(source: Source, root: Path, cfg: IngestConfig, engine: Engine
         return out
 
     desc = f"ingest {source.name}"
-    records, resumed = run_jobs(jobs([None] * len(plan)), eng, desc, show_empty=False)
+    records, resumed = run_jobs(jobs([None] * len(plan)), eng, desc)
     # a trajectory id that an earlier shard holds is a duplicate: its shard is rewritten without it
     # (rare; the same result as a single pass in input order)
     seen: set[str] = set()
@@ -458,7 +458,7 @@ def _ingest_locked(source: Source, root: Path, cfg: IngestConfig, engine: Engine
     for k in range(len(plan)):
         excludes.append(tuple(sorted(set(records[k]["loaded"]) & seen)))
         seen.update(records[k]["loaded"])
-    records, _ = run_jobs(jobs(excludes), eng, f"{desc} (duplicates)", known=records, show_empty=False)
+    records, _ = run_jobs(jobs(excludes), eng, f"{desc} (duplicates)", known=records)
     return _finish(root, source, cfg, key, [records[k] for k in range(len(plan))], m,  # type: ignore[misc]
                    resumed=resumed)
 

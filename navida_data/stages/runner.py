@@ -44,7 +44,6 @@ ShardFn = Callable[[Path, int, Any], tuple[dict[str, list[FileRecord]], dict[str
 """A sample stage's shard function: (root, shard, config) -> (files per table, counts)."""
 JobFn = Callable[[Path, int, Any], tuple[dict[str, list[FileRecord]], dict[str, Any]]]
 """A job's function: (root, shard, params) -> (files per table, the record's other fields)."""
-UPSTREAM = {"chunk": ("ingest",), "ids": ("ingest", "chunk"), "vln": ("ingest", "chunk")}
 HINTS = {"ingest": "navida-data ingest ...", "chunk": "navida-data chunk DIR"}
 
 
@@ -124,8 +123,8 @@ def kept_record(job: Job) -> dict[str, Any] | None:
     return dict(rec)
 
 
-def run_jobs(jobs: Sequence[Job], engine: Engine, desc: str, known: Mapping[int, dict[str, Any]] | None = None,
-             show_empty: bool = True) -> tuple[dict[int, dict[str, Any]], int]:
+def run_jobs(jobs: Sequence[Job], engine: Engine, desc: str,
+             known: Mapping[int, dict[str, Any]] | None = None) -> tuple[dict[int, dict[str, Any]], int]:
     """Every job's record, by shard: kept (from ``known``, the records of this run so far, else from
     disk) or made on ``engine``; and how many were kept."""
     records: dict[int, dict[str, Any]] = {}
@@ -136,7 +135,7 @@ def run_jobs(jobs: Sequence[Job], engine: Engine, desc: str, known: Mapping[int,
             records[job.shard] = rec
         else:
             todo.append(job)
-    if todo or show_empty:
+    if todo:
         with closing(tracked(engine.map(_run_job, todo), desc, len(todo))) as results:
             for rec in results:
                 records[rec["shard"]] = rec
@@ -230,19 +229,16 @@ class _Counted:
 @dataclass(frozen=True)
 class StageSpec:
     """One sample stage as :func:`run_stages` runs it: ``fn(root, shard, params)`` writes a shard of
-    ``stage``, which is built on the stages ``upstream``; ``config`` is what the stage's key and manifest
-    entry record (default: ``params`` as a dict), ``desc`` its name on a progress bar."""
+    ``stage``, which is built on the stages ``upstream``; ``params`` as a dict is what the stage's key and
+    manifest entry record (:meth:`config_dict`), ``desc`` its name on a progress bar."""
 
     stage: str
     params: Any
     fn: ShardFn
     upstream: tuple[str, ...]
     desc: str = ""
-    config: Mapping[str, Any] | None = None
 
     def config_dict(self) -> dict[str, Any]:
-        if self.config is not None:
-            return dict(self.config)
         p = self.params
         return asdict(p) if is_dataclass(p) and not isinstance(p, type) else dict(p)
 
@@ -317,19 +313,23 @@ def _run_chain(job: ChainJob) -> tuple[list[dict[str, Any]], list[bool]]:
 
 def _run_locked(root: Path, specs: Sequence[StageSpec], engine: EngineLike) -> dict[str, StageResult]:
     m = load_manifest(root)
+    names = [spec.stage for spec in specs]
     keys: dict[str, str] = {}
     outside: dict[str, StageEntry] = {}
     links = []
-    for spec in specs:
+    for i, spec in enumerate(specs):  # every key and upstream checked before anything is cleared
         for u in spec.upstream:
+            if u in names[i:]:
+                raise ValueError(f"stage {spec.stage} is built on {u}, which must come before it in {names}")
             if u not in keys and u not in outside:
                 outside[u] = require_stage(m, root, u, HINTS.get(u, hint_of(u)))
         config = spec.config_dict()
         upstream = {u: keys[u] if u in keys else outside[u]["key"] for u in spec.upstream}
         keys[spec.stage] = stage_key({"stage": spec.stage, "config": config, "upstream": upstream})
+        links.append((_Link(spec.stage, config, spec.params, spec.fn, spec.upstream), upstream))
+    for spec in specs:
         clear_stale(root, m, spec.stage, keys[spec.stage])
         remove_stale_tmp(root, layout.stage_tables(spec.stage))
-        links.append((_Link(spec.stage, config, spec.params, spec.fn, spec.upstream), upstream))
     shards = shard_ids(m)
     bases = {u: shard_bases(root, u, e) for u, e in outside.items()}
     chain = tuple(link for link, _ in links)
